@@ -1,0 +1,1 @@
+"""cslam sim: world model (vehicle, sensor), scenarios, dataset replay, world node."""
