@@ -1,0 +1,217 @@
+"""Zenoh session configuration shared by every cslam process (robots, world, CLI).
+
+One place turns command-line flags into a `zenoh.Config` tuned for a peer swarm
+(DESIGN.md section 5): gossip scouting so peers form a full mesh from one seed,
+fast connect retry, a short link lease so a hung peer is detected in about
+`lease_ms`, shared memory off, and Zenoh's own logging kept off stdout.
+
+Precedence when a user config file is given (``--config FILE``):
+  1. the file is loaded first;
+  2. ``mode`` and non-empty ``connect``/``listen`` endpoints from the options
+     always win (like zenoh-python's example flags);
+  3. disabling multicast or gossip scouting is always honoured;
+  4. shared memory is always turned off (it corrupted payloads under load);
+  5. every other tuning key (connect retry, scouting delay, multicast
+     interface/address, gossip autoconnect, lease, keep-alive, open timeout)
+     keeps the file's value if the file sets it to something other than
+     Zenoh's built-in default, and takes ours otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import socket
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+_SCOUTING_DELAY_MS = 100
+_KEEP_ALIVE_PER_LEASE = 4  # Zenoh sends a keep-alive every lease / keep_alive ms
+_GOSSIP_AUTOCONNECT = {"router": [], "peer": ["router", "peer"]}
+
+
+class TransportError(Exception):
+    """A Zenoh configuration or session could not be built or opened."""
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How one process joins the swarm (see the module docstring for precedence).
+
+    lease_ms : link lease in milliseconds; a frozen peer is declared gone after it.
+    open_timeout_ms : client mode only, per-endpoint link open timeout.
+    """
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    multicast_scouting: bool = True
+    multicast_interface: str = "auto"
+    multicast_address: str = "224.0.0.224:7446"
+    gossip: bool = True
+    lease_ms: int = 2000
+    config_file: str | None = None
+    open_timeout_ms: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise TransportError(f"zenoh mode must be one of {MODES}, not {self.mode!r}")
+        if self.lease_ms <= 0 or self.open_timeout_ms <= 0:
+            raise TransportError("lease_ms and open_timeout_ms must be positive")
+        object.__setattr__(self, "connect", tuple(self.connect))
+        object.__setattr__(self, "listen", tuple(self.listen))
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    """Add zenoh-python's usual connection flags plus cslam's scouting/lease flags."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", "-m", choices=MODES, default=None, help="session mode (default peer)")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable)")
+    g.add_argument("--config", "-c", "--zenoh-config", dest="zenoh_config", metavar="FILE",
+                   default=None, help="JSON5/JSON/YAML Zenoh config file loaded first")
+    g.add_argument("--no-multicast-scouting", action="store_true",
+                   help="disable UDP multicast scouting")
+    g.add_argument("--multicast-interface", default="auto",
+                   help='multicast scouting interface ("lo" on loopback; default auto)')
+    g.add_argument("--multicast-address", default="224.0.0.224:7446",
+                   help="multicast scouting group address:port")
+    g.add_argument("--lease-ms", type=int, default=2000,
+                   help="link lease in ms: a hung peer is seen gone after about this long")
+
+
+def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
+    """Turn the namespace parsed with `add_zenoh_args` flags into `ZenohOptions`."""
+    return ZenohOptions(
+        mode=ns.mode or "peer",
+        connect=tuple(ns.connect or ()),
+        listen=tuple(ns.listen or ()),
+        multicast_scouting=not ns.no_multicast_scouting,
+        multicast_interface=ns.multicast_interface,
+        multicast_address=ns.multicast_address,
+        lease_ms=ns.lease_ms,
+        config_file=ns.zenoh_config,
+    )
+
+
+def build_config(opts: ZenohOptions) -> zenoh.Config:
+    """Build the `zenoh.Config` for `opts`; raise `TransportError` on a bad file or value."""
+    cfg = _load_base(opts.config_file)
+    defaults = zenoh.Config()
+    force = _Inserter(cfg, None)
+    fill = _Inserter(cfg, defaults if opts.config_file else None)
+    force("mode", opts.mode)
+    if opts.connect:
+        force("connect/endpoints", list(opts.connect))
+    if opts.listen:
+        force("listen/endpoints", list(opts.listen))
+    force("transport/shared_memory/enabled", False)
+    _apply_scouting(opts, force, fill)
+    fill("connect/retry", _RETRY)
+    fill("transport/link/tx/lease", opts.lease_ms)
+    fill("transport/link/tx/keep_alive", _KEEP_ALIVE_PER_LEASE)
+    if opts.mode == "client":
+        fill("transport/unicast/open_timeout", opts.open_timeout_ms)
+    return cfg
+
+
+def _apply_scouting(opts: ZenohOptions, force: _Inserter, fill: _Inserter) -> None:
+    """Multicast and gossip scouting keys: disabling always wins, tuning fills."""
+    if opts.multicast_scouting:
+        fill("scouting/multicast/enabled", True)
+    else:
+        force("scouting/multicast/enabled", False)
+    fill("scouting/multicast/interface", opts.multicast_interface)
+    fill("scouting/multicast/address", opts.multicast_address)
+    fill("scouting/delay", _SCOUTING_DELAY_MS)
+    if opts.gossip:
+        fill("scouting/gossip/enabled", True)
+        fill("scouting/gossip/autoconnect", _GOSSIP_AUTOCONNECT)
+    else:
+        force("scouting/gossip/enabled", False)
+
+
+def _load_base(path: str | None) -> zenoh.Config:
+    """The user's config file (or an empty config), errors naming the file."""
+    if path is None:
+        return zenoh.Config()
+    try:
+        return zenoh.Config.from_file(path)
+    except zenoh.ZError as exc:
+        raise TransportError(f"bad zenoh config file {path!r}: {exc}") from exc
+
+
+class _Inserter:
+    """Insert keys into a config; with `defaults`, skip keys the user's file set."""
+
+    def __init__(self, cfg: zenoh.Config, defaults: zenoh.Config | None) -> None:
+        self.cfg, self.defaults = cfg, defaults
+
+    def __call__(self, key: str, value: Any) -> None:
+        if self.defaults is not None and self.cfg.get_json(key) != self.defaults.get_json(key):
+            return  # the user's file chose this value: keep it
+        try:
+            self.cfg.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as exc:
+            raise TransportError(f"zenoh config key {key!r}={value!r} rejected: {exc}") from exc
+
+
+_log_routed = False
+
+
+def quiet_zenoh(level: str | None = None) -> None:
+    """Keep Zenoh's logging off stdout so a CLI's JSON output stays clean.
+
+    zenoh-python 1.10 logs nothing until `zenoh.init_log_from_env_or` is called,
+    and then it writes to stdout (fd 1). So: with neither `RUST_LOG` set nor
+    `level` given, do nothing (Zenoh stays silent). Otherwise point fd 1 at
+    stderr, rebind `sys.stdout` to a duplicate of the original stdout, and then
+    start Zenoh's logger at `RUST_LOG` (or `level`). Child processes started
+    afterwards inherit fd 1 = stderr. Call once, early, before `zenoh.open`.
+    """
+    global _log_routed
+    if _log_routed or (level is None and not os.environ.get("RUST_LOG")):
+        return
+    sys.stdout.flush()
+    real_stdout = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = os.fdopen(real_stdout, "w", buffering=1, encoding="utf-8")
+    _log_routed = True
+    zenoh.init_log_from_env_or(level or "error")
+
+
+@contextlib.contextmanager
+def open_session(opts: ZenohOptions) -> Iterator[zenoh.Session]:
+    """Open a Zenoh session for `opts` in a with-block; `TransportError` if it fails."""
+    config = build_config(opts)
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise TransportError(
+            f"could not open zenoh {opts.mode} session (connect={list(opts.connect)}, "
+            f"listen={list(opts.listen)}): {exc}"
+        ) from exc
+    with session:
+        yield session
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 free right now (bind to port 0, read it, release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def loopback_endpoint(port: int) -> str:
+    """The Zenoh endpoint string for `port` on loopback: ``tcp/127.0.0.1:<port>``."""
+    return f"tcp/127.0.0.1:{port}"
