@@ -62,3 +62,42 @@ class BicycleModel:
         gu[:, 2, 0] = dt * np.sin(g) / self.wheelbase
         gu[:, 2, 1] = v * dt * np.cos(g) / self.wheelbase
         return gv, gu
+
+
+@dataclass(frozen=True)
+class UnicycleModel:
+    """Differential-drive / unicycle vehicle: control u = (v [m/s], omega [rad/s]).
+
+    Discretisation: forward Euler with the heading at the *start* of the step,
+
+        x += v dt cos(phi); y += v dt sin(phi); phi = wrap(phi + omega dt).
+
+    (Not the exact circular arc: at the MRCLAM odometry rate, dt ~ 0.015 s with |omega| <= 0.6
+    rad/s, the Euler chord error is < 1e-5 m per step, and the replay splits long odometry gaps
+    into short sub-steps.)
+    """
+
+    def move(self, pose: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """Poses (N, 3) after control u = (v, omega) held for dt seconds."""
+        v, w = float(u[0]), float(u[1])
+        phi = pose[:, 2]
+        out = np.empty_like(pose)
+        out[:, 0] = pose[:, 0] + v * dt * np.cos(phi)
+        out[:, 1] = pose[:, 1] + v * dt * np.sin(phi)
+        out[:, 2] = wrap_angle(phi + w * dt)
+        return out
+
+    def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Gv (N, 3, 3) = d move / d pose and Gu (N, 3, 2) = d move / d (v, omega)."""
+        v = float(u[0])
+        n = pose.shape[0]
+        s, c = np.sin(pose[:, 2]), np.cos(pose[:, 2])
+        gv = np.zeros((n, 3, 3))
+        gv[:, 0, 0] = gv[:, 1, 1] = gv[:, 2, 2] = 1.0
+        gv[:, 0, 2] = -v * dt * s
+        gv[:, 1, 2] = v * dt * c
+        gu = np.zeros((n, 3, 2))
+        gu[:, 0, 0] = dt * c
+        gu[:, 1, 0] = dt * s
+        gu[:, 2, 1] = dt
+        return gv, gu
