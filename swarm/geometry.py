@@ -9,8 +9,7 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
 
     a : array of any shape (rad). Returns an array of the same shape (rad).
     """
-    w = np.mod(np.asarray(a) + np.pi, 2.0 * np.pi) - np.pi
-    w = np.where(w == -np.pi, np.pi, w)
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
     return float(w) if np.ndim(w) == 0 else w
 
 

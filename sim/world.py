@@ -1,0 +1,63 @@
+"""The simulated world: true vehicles on their routes, noisy controls and observations.
+
+Each robot has its own random stream (``seed``, robot index), so frames do not depend
+on which other robots exist or on what the filters do with them.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from sim.frames import Frame
+from sim.scenario import Scenario
+from sim.sensor import observe
+from sim.vehicle import Driver, drive_step
+
+
+def world_rng(seed: int, index: int) -> np.random.Generator:
+    """Random stream of robot ``index``'s true motion and sensor noise."""
+    return np.random.default_rng([seed, 0, index])
+
+
+def filter_rng(seed: int, index: int) -> np.random.Generator:
+    """Random stream of robot ``index``'s filter (proposal samples, resampling)."""
+    return np.random.default_rng([seed, 1, index])
+
+
+class World:
+    """Steps every robot of ``scenario`` together; ``step`` is the integer step counter."""
+
+    def __init__(self, scenario: Scenario, seed: int):
+        self.scenario = scenario
+        self.params = scenario.params
+        self.step = 0
+        self.poses = {r.id: r.start.astype(float).copy() for r in scenario.robots}
+        self._drivers = {r.id: Driver(r.waypoints, r.loops) for r in scenario.robots}
+        self._rngs = {r.id: world_rng(seed, i) for i, r in enumerate(scenario.robots)}
+
+    @property
+    def landmarks(self) -> np.ndarray:
+        """True landmark positions (M, 2) [m]; ids are row indices."""
+        return self.scenario.landmarks
+
+    def is_observation_step(self, step: int) -> bool:
+        """True on every ``observe_every``-th step (integer arithmetic, never summed floats)."""
+        return step % self.params.observe_every == 0
+
+    def advance(self) -> dict[str, Frame]:
+        """Advance one step; returns each robot's frame for the new step."""
+        self.step += 1
+        p, k = self.params, self.step
+        frames = {}
+        for rid, driver in self._drivers.items():
+            rng = self._rngs[rid]
+            self.poses[rid], u = drive_step(driver, self.poses[rid], p, rng)
+            if self.is_observation_step(k):
+                z, ids = observe(self.poses[rid], self.landmarks, p, rng)
+                frames[rid] = Frame(rid, k, k * p.dt, p.dt, u, True, z, ids)
+            else:
+                frames[rid] = Frame(rid, k, k * p.dt, p.dt, u)
+        return frames
+
+    def done(self) -> bool:
+        """True once the scenario's step count is reached."""
+        return self.step >= self.scenario.steps

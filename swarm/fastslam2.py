@@ -1,0 +1,171 @@
+"""FastSLAM 2.0 on landmarks, vectorised over particles (Bailey's ``fastslam2_sim.m``).
+
+State is a struct of arrays (``ParticleSet``); each step is a function from arrays
+to new arrays. Particles: N; landmark slots: M (grown on demand, indexed by id).
+Known data association. Log-weights throughout. Randomness comes only from the
+pre-drawn ``EpochDraws`` so a vectorised step can be checked against a loop.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from swarm.gauss import EPS, chol, inv2, log_gauss, log_gauss2
+from swarm.geometry import wrap_angle
+from swarm.motion import MotionModel
+from swarm.particles import EpochDraws, ParticleSet, ensure_capacity, neff, resample, stratified_indices
+
+
+def predict(ps: ParticleSet, u: np.ndarray, dt: float, motion: MotionModel, Q: np.ndarray) -> ParticleSet:
+    """Move every particle with the shared noisy control u (2,) and grow its pose covariance.
+
+    Pv = Gv Pv Gv^T + Gu Q Gu^T (Bailey's predict.m, no sampling: FastSLAM 2.0 samples
+    from the proposal instead).  Q : (2, 2) control noise covariance.
+    """
+    gv, gu = motion.jacobians(ps.pose, u, dt)
+    cov = gv @ ps.pose_cov @ np.swapaxes(gv, 1, 2) + gu @ Q @ np.swapaxes(gu, 1, 2)
+    return replace(ps, pose=motion.move(ps.pose, u, dt), pose_cov=cov)
+
+
+def observation_model(pose: np.ndarray, lm: np.ndarray, lm_cov: np.ndarray, R: np.ndarray):
+    """Predicted range-bearing and Jacobians (Bailey's compute_jacobians.m), batched.
+
+    pose : (..., 3); lm : (..., 2); lm_cov : (..., 2, 2); R : (2, 2).
+    Returns zp (..., 2), Hv (..., 2, 3), Hf (..., 2, 2), S (..., 2, 2) = Hf Pf Hf^T + R.
+    """
+    dx = lm[..., 0] - pose[..., 0]
+    dy = lm[..., 1] - pose[..., 1]
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    zp = np.stack([d, wrap_angle(np.arctan2(dy, dx) - pose[..., 2])], axis=-1)  # eq. 4
+    hf = np.empty(dx.shape + (2, 2))
+    hf[..., 0, 0], hf[..., 0, 1] = dx / d, dy / d
+    hf[..., 1, 0], hf[..., 1, 1] = -dy / d2, dx / d2
+    hv = np.zeros(dx.shape + (2, 3))
+    hv[..., :, :2] = -hf
+    hv[..., 1, 2] = -1.0
+    S = hf @ lm_cov @ np.swapaxes(hf, -1, -2) + R
+    return zp, hv, hf, S
+
+
+def innovation(z: np.ndarray, zp: np.ndarray) -> np.ndarray:
+    """z - zp with the bearing wrapped; (..., 2)."""
+    nu = z - zp
+    nu[..., 1] = wrap_angle(nu[..., 1])
+    return nu
+
+
+def refine_proposal(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, R: np.ndarray):
+    """Sequential per-feature refinement of the pose proposal (Bailey's sample_proposal.m).
+
+    z : (K, 2) observations of mapped landmarks ``ids`` (K,).  Returns the proposal mean
+    (N, 3) and covariance (N, 3, 3), one feature after another with the Jacobians at the
+    refined mean.  Bailey writes Pv = inv(Hv^T S^-1 Hv + inv(Pv)), xv += Pv Hv^T S^-1 nu;
+    we use the identical Kalman form (matrix inversion lemma) Pv -= G Hv Pv,
+    xv += G nu with G = Pv Hv^T (Hv Pv Hv^T + S)^-1, which never inverts the nearly
+    singular pose covariance left by the previous sample (Pv = eps I).
+    """
+    xv, Pv = ps.pose.copy(), ps.pose_cov
+    for k, j in enumerate(ids):
+        zp, hv, _, S = observation_model(xv, ps.lm_mean[:, j], ps.lm_cov[:, j], R)
+        pht = Pv @ np.swapaxes(hv, 1, 2)  # (N, 3, 2)
+        gain = pht @ inv2(hv @ pht + S)
+        Pv = Pv - gain @ np.swapaxes(pht, 1, 2)
+        Pv = 0.5 * (Pv + np.swapaxes(Pv, 1, 2))
+        xv = xv + (gain @ innovation(z[k], zp)[:, :, None])[:, :, 0]
+    xv[:, 2] = wrap_angle(xv[:, 2])
+    return xv, Pv
+
+
+def pose_delta(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """b - a for poses (N, 3) with the heading difference wrapped (Bailey's delta_xv)."""
+    d = b - a
+    d[:, 2] = wrap_angle(d[:, 2])
+    return d
+
+
+def sample_pose(xv: np.ndarray, Pv: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """xv + chol(Pv) n for standard normals n (N, 3); heading wrapped."""
+    xs = xv + (chol(Pv) @ normals[:, :, None])[:, :, 0]
+    xs[:, 2] = wrap_angle(xs[:, 2])
+    return xs
+
+
+def weigh_and_update(ps: ParticleSet, xs: np.ndarray, z: np.ndarray, ids: np.ndarray, R: np.ndarray):
+    """Log-likelihood (N,) of z (K, 2) at sampled poses xs (N, 3), and the EKF update of the
+    landmarks ``ids`` (K,) at xs (Bailey's likelihood_given_xv.m, feature_update.m).
+
+    Returns (loglik (N,), lm_mean (N, K, 2), lm_cov (N, K, 2, 2)) for those landmarks.
+    """
+    P = ps.lm_cov[:, ids]
+    zp, _, hf, S = observation_model(xs[:, None, :], ps.lm_mean[:, ids], P, R)
+    nu = innovation(z[None, :, :], zp)
+    loglik = log_gauss2(nu, S).sum(axis=1)
+    W = P @ np.swapaxes(hf, -1, -2) @ inv2(S)  # Kalman gain (N, K, 2, 2)
+    mean = ps.lm_mean[:, ids] + (W @ nu[..., None])[..., 0]
+    cov = P - W @ S @ np.swapaxes(W, -1, -2)
+    return loglik, mean, 0.5 * (cov + np.swapaxes(cov, -1, -2))
+
+
+def update_mapped(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, R: np.ndarray, draws: EpochDraws) -> ParticleSet:
+    """Proposal, sample, reweight, EKF update for observations of mapped landmarks.
+
+    w <- w * p(z | xs) p(xs | x_{k-1}) / q(xs)  (likelihood x prior / proposal, in logs).
+    """
+    xv0, Pv0 = ps.pose, ps.pose_cov
+    xv, Pv = refine_proposal(ps, z, ids, R)
+    xs = sample_pose(xv, Pv, draws.proposal)
+    loglik, mean, cov = weigh_and_update(ps, xs, z, ids, R)
+    logw = ps.logw + loglik + log_gauss(pose_delta(xv0, xs), Pv0) - log_gauss(pose_delta(xv, xs), Pv)
+    lm_mean, lm_cov = ps.lm_mean.copy(), ps.lm_cov.copy()
+    lm_mean[:, ids], lm_cov[:, ids] = mean, cov
+    logw = logw - np.logaddexp.reduce(logw)
+    return replace(ps, pose=xs, pose_cov=np.tile(EPS * np.eye(3), (ps.n, 1, 1)), logw=logw,
+                   lm_mean=lm_mean, lm_cov=lm_cov)
+
+
+def add_features(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, R: np.ndarray, step: int) -> ParticleSet:
+    """Initialise landmarks ``ids`` (K,) from z (K, 2) at every particle's pose (Bailey's add_feature.m).
+
+    xf = x + r (cos(b + phi), sin(b + phi)); Pf = Gz R Gz^T (eq. 5).
+    """
+    ps = ensure_capacity(ps, int(ids.max()) + 1)
+    r, b = z[:, 0], z[:, 1]
+    ang = b[None, :] + ps.pose[:, 2:3]  # (N, K)
+    s, c = np.sin(ang), np.cos(ang)
+    lm_mean, lm_cov = ps.lm_mean.copy(), ps.lm_cov.copy()
+    lm_mean[:, ids, 0] = ps.pose[:, 0:1] + r * c
+    lm_mean[:, ids, 1] = ps.pose[:, 1:2] + r * s
+    gz = np.empty(ang.shape + (2, 2))
+    gz[..., 0, 0], gz[..., 0, 1] = c, -r * s
+    gz[..., 1, 0], gz[..., 1, 1] = s, r * c
+    lm_cov[:, ids] = gz @ R @ np.swapaxes(gz, -1, -2)
+    seen, first = ps.seen.copy(), ps.first_seen.copy()
+    seen[ids], first[ids] = True, step
+    return replace(ps, lm_mean=lm_mean, lm_cov=lm_cov, seen=seen, first_seen=first)
+
+
+def observe(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, step: int, R: np.ndarray,
+            neff_ratio: float, draws: EpochDraws) -> ParticleSet:
+    """One observation epoch of FastSLAM 2.0 (Bailey's fastslam2_sim.m main loop).
+
+    z : (K, 2) range [m] / bearing [rad]; ids : (K,) unique landmark ids; step : the step
+    number stored as first-observation time of new landmarks.  Mapped landmarks: proposal,
+    sample, reweight, EKF update, stratified resampling when Neff < neff_ratio * N.  Then new
+    landmarks (after sampling the pose from the accumulated proposal if nothing was mapped).
+    """
+    if len(ids) == 0:
+        return ps
+    ps = ensure_capacity(ps, int(ids.max()) + 1)
+    known = ps.seen[ids]
+    if known.any():
+        ps = update_mapped(ps, z[known], ids[known], R, draws)
+        if neff(ps) < neff_ratio * ps.n:
+            ps = resample(ps, stratified_indices(ps.weights(), draws.resample))
+    if not known.all():
+        if not known.any():
+            ps = replace(ps, pose=sample_pose(ps.pose, ps.pose_cov, draws.proposal),
+                         pose_cov=np.tile(EPS * np.eye(3), (ps.n, 1, 1)))
+        ps = add_features(ps, z[~known], ids[~known], R, step)
+    return ps

@@ -1,0 +1,76 @@
+"""A robot's FastSLAM 2.0 filter: a thin stateful wrapper around the functional core."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.frames import Frame
+from sim.params import Params
+from swarm import fastslam2
+from swarm.motion import BicycleModel, MotionModel
+from swarm.particles import ParticleSet, draw_epoch, init_particles, neff
+
+
+@dataclass(frozen=True)
+class LocalMap:
+    """Particle-weighted landmark estimates (paper eq. 15).
+
+    ids : (L,) landmark ids; xy : (L, 2) [m]; cov : (L, 2, 2) [m^2] covariance of the
+    particle mixture (spread of the particle means + mean of their covariances);
+    first_seen : (L,) step of first observation.
+    """
+
+    ids: np.ndarray
+    xy: np.ndarray
+    cov: np.ndarray
+    first_seen: np.ndarray
+
+
+class FastSLAM2:
+    """One robot's filter.  ``rng`` is the only source of randomness; ``motion`` the vehicle model."""
+
+    def __init__(self, params: Params, start: np.ndarray, rng: np.random.Generator,
+                 motion: MotionModel | None = None, capacity: int = 0):
+        self.params = params
+        self.motion = motion if motion is not None else BicycleModel(params.wheelbase)
+        self.rng = rng
+        self.state: ParticleSet = init_particles(params.particles, start, capacity)
+        self.step_count = 0
+        self.duplicates_dropped = 0
+        self._Q, self._R = params.Q, params.R
+
+    def step(self, frame: Frame) -> None:
+        """Predict with the frame's control; on an observation epoch, update with its landmarks."""
+        self.state = fastslam2.predict(self.state, frame.control, frame.dt, self.motion, self._Q)
+        self.step_count = frame.step
+        if frame.observed and len(frame.ids):
+            ids, first = np.unique(frame.ids, return_index=True)
+            self.duplicates_dropped += len(frame.ids) - len(ids)
+            order = np.sort(first)  # keep the sensor's order for the sequential proposal
+            draws = draw_epoch(self.rng, self.state.n)
+            self.state = fastslam2.observe(self.state, frame.z[order], frame.ids[order], frame.step,
+                                           self._R, self.params.neff_ratio, draws)
+
+    def neff(self) -> float:
+        """Effective sample size of the current weights."""
+        return neff(self.state)
+
+    def pose_estimate(self) -> np.ndarray:
+        """Weighted mean pose (3,): mean x, y; circular mean heading."""
+        w = self.state.weights()
+        p = self.state.pose
+        phi = np.arctan2(w @ np.sin(p[:, 2]), w @ np.cos(p[:, 2]))
+        return np.array([w @ p[:, 0], w @ p[:, 1], phi])
+
+    def local_map(self) -> LocalMap:
+        """Landmark estimates of every mapped landmark (eq. 15) with mixture covariances."""
+        s = self.state
+        ids = np.flatnonzero(s.seen)
+        w = s.weights()
+        means = s.lm_mean[:, ids]  # (N, L, 2)
+        xy = np.einsum("n,nlk->lk", w, means)
+        dev = means - xy[None]
+        spread = np.einsum("n,nli,nlj->lij", w, dev, dev)
+        cov = spread + np.einsum("n,nlij->lij", w, s.lm_cov[:, ids])
+        return LocalMap(ids, xy, cov, s.first_seen[ids].copy())

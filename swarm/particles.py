@@ -1,0 +1,108 @@
+"""Particle set of FastSLAM 2.0 as a struct of arrays, and stratified resampling.
+
+Particles: N; landmark slots: M (grown on demand, indexed by landmark id).
+Resampling copies by fancy indexing, so resampled particles never share memory.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from swarm.gauss import EPS
+
+
+@dataclass(frozen=True)
+class ParticleSet:
+    """pose (N, 3) [m, m, rad]; pose_cov (N, 3, 3) proposal covariance accumulated since the
+    last sample; logw (N,) normalised log-weights; lm_mean (N, M, 2) [m]; lm_cov (N, M, 2, 2)
+    [m^2]; seen (M,) mask of mapped landmarks; first_seen (M,) step of first observation (-1)."""
+
+    pose: np.ndarray
+    pose_cov: np.ndarray
+    logw: np.ndarray
+    lm_mean: np.ndarray
+    lm_cov: np.ndarray
+    seen: np.ndarray
+    first_seen: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of particles N."""
+        return self.pose.shape[0]
+
+    def weights(self) -> np.ndarray:
+        """Normalised particle weights (N,)."""
+        w = np.exp(self.logw - self.logw.max())
+        return w / w.sum()
+
+
+@dataclass(frozen=True)
+class EpochDraws:
+    """Random numbers one observation epoch consumes: proposal (N, 3) standard normals,
+    resample (N,) uniforms on [0, 1) for stratified resampling."""
+
+    proposal: np.ndarray
+    resample: np.ndarray
+
+
+def draw_epoch(rng: np.random.Generator, n: int) -> EpochDraws:
+    """Draw the random numbers of one epoch for ``n`` particles (always in this order)."""
+    return EpochDraws(rng.standard_normal((n, 3)), rng.random(n))
+
+
+def init_particles(n: int, start: np.ndarray, capacity: int = 0) -> ParticleSet:
+    """N identical particles at ``start`` (3,) with room for ``capacity`` landmarks."""
+    return ParticleSet(
+        pose=np.tile(np.asarray(start, dtype=float), (n, 1)),
+        pose_cov=np.tile(EPS * np.eye(3), (n, 1, 1)),
+        logw=np.full(n, -np.log(n)),
+        lm_mean=np.zeros((n, capacity, 2)),
+        lm_cov=np.tile(np.eye(2), (n, capacity, 1, 1)),
+        seen=np.zeros(capacity, dtype=bool),
+        first_seen=np.full(capacity, -1, dtype=np.int64),
+    )
+
+
+def ensure_capacity(ps: ParticleSet, m: int) -> ParticleSet:
+    """Grow the landmark arrays so ids < ``m`` fit (doubling); returns ``ps`` if they already do."""
+    have = ps.seen.shape[0]
+    if m <= have:
+        return ps
+    new = max(m, 2 * have)
+    n, extra = ps.n, new - have
+    return replace(
+        ps,
+        lm_mean=np.concatenate([ps.lm_mean, np.zeros((n, extra, 2))], axis=1),
+        lm_cov=np.concatenate([ps.lm_cov, np.tile(np.eye(2), (n, extra, 1, 1))], axis=1),
+        seen=np.concatenate([ps.seen, np.zeros(extra, dtype=bool)]),
+        first_seen=np.concatenate([ps.first_seen, np.full(extra, -1, dtype=np.int64)]),
+    )
+
+
+def neff(ps: ParticleSet) -> float:
+    """Effective sample size 1 / sum(w^2) of the normalised weights."""
+    w = ps.weights()
+    return float(1.0 / np.sum(w * w))
+
+
+def stratified_indices(w: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Stratified resampling (Bailey's stratified_resample.m): index of the particle that
+    covers each point (i + u_i) / N of the cumulative weights.  w : (N,) normalised; u : (N,)."""
+    n = w.shape[0]
+    select = (np.arange(n) + u) / n
+    keep = np.searchsorted(np.cumsum(w), select, side="right")
+    return np.minimum(keep, n - 1)
+
+
+def resample(ps: ParticleSet, keep: np.ndarray) -> ParticleSet:
+    """Particles ``keep`` (N,) copied by fancy indexing, weights reset to 1/N."""
+    n = keep.shape[0]
+    return replace(
+        ps,
+        pose=ps.pose[keep],
+        pose_cov=ps.pose_cov[keep],
+        logw=np.full(n, -np.log(n)),
+        lm_mean=ps.lm_mean[keep],
+        lm_cov=ps.lm_cov[keep],
+    )
