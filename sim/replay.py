@@ -1,0 +1,287 @@
+"""Replay an MRCLAM run (``sim.mrclam``) as the ``Frame`` stream a robot's filter consumes.
+
+Time
+    All times here are seconds *relative to the run's start* ``run.t0`` (the earliest
+    ground-truth timestamp of any robot; Unix seconds). ``MrclamReplay.t0`` stores the offset.
+
+Frames and controls
+    MRCLAM's odometry rows are velocity *commands* (v, omega) that the robot holds until the next
+    row (zero-order hold). Let the distinct odometry times in the window be k_0 < k_1 < ... < k_n.
+    The replay's state 0 is at k_0 (``initial_pose`` is the ground truth there). Frame ``step`` i
+    (1-based) ends at ``t`` and carries the control applied over ``(t - dt, t]``:
+    for an ordinary interval that is ``t = k_i``, ``dt = k_i - k_{i-1}``, ``control`` = the
+    command issued at k_{i-1}. So after consuming frames 1..i the filter's pose estimate should
+    be compared with ``groundtruth_at(run, robot, frame.t)``. No frame has ``dt == 0``.
+
+    Odometry rows sharing a timestamp (0-10 per robot in Dataset6) are collapsed: the last row at that
+    time is the command in force afterwards (counted in ``counts.duplicate_odometry``).
+    ``control_delay`` (default 0) optionally shifts all command times later, modelling the ~0.2 s
+    actuation latency ``sim.mrclam_noise`` finds on Dataset6.
+
+Long odometry gaps
+    Odometry arrives in bursts with gaps up to ~1 s. An interval longer than ``max_gap`` is split
+    into ``ceil(gap / max_gap)`` equal sub-steps, all holding the last command (frames whose ``t``
+    is then not an odometry timestamp). Why hold and split: on Dataset6 the ground-truth speed
+    through gaps > 0.3 s matches the held command (median |v_true - v_held| 0.004-0.011 m/s,
+    versus 0.010-0.033 m/s for the *next* command and ~0.05 m/s for assuming a stop), so the
+    robot really keeps executing it; splitting keeps every step short (Euler-discretised motion
+    model and per-step noise stay valid) and gives measurements inside the gap a frame close to
+    their own time. ``max_gap=None`` (or inf) disables splitting.
+
+Measurements
+    A measurement at time tm goes into the first frame with ``t >= tm`` (the next frame at/after
+    it -- causal, as a live robot would process it at the next odometry tick; the lag is at most
+    one step, <= ``max_gap``). Rows sharing a timestamp therefore always land together; rows of
+    close timestamps within one step are batched too. ``z`` is (K, 2) = (range [m], bearing
+    [rad]), ``ids`` the landmark index 0..L-1 (Dataset6: subject 6 -> 0, ..., 20 -> 14).
+    Measurements of robots (subjects 1-5) are not put into ``z``; they are counted in
+    ``counts.robot_measurements``. ``observed`` is True iff the frame has >= 1 landmark
+    measurement (the MRCLAM camera only logs when it sees a barcode, so there are no empty
+    observation epochs). Measurements before k_0 or after the last frame are counted in
+    ``counts.out_of_window``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from sim.frames import Frame
+from sim.mrclam import MrclamRun, RobotData
+from swarm.geometry import wrap_angle
+
+__all__ = [
+    "DEFAULT_MAX_GAP",
+    "ReplayCounts",
+    "MrclamReplay",
+    "mrclam_frames",
+    "initial_pose",
+    "groundtruth_at",
+    "landmark_positions",
+]
+
+DEFAULT_MAX_GAP = 0.1
+"""[s] Longest control step the replay emits; ~7x the median odometry interval (0.010-0.015 s),
+above the 99th percentile of Dataset6's odometry intervals (0.04-0.08 s)."""
+
+
+@dataclass(frozen=True)
+class ReplayCounts:
+    """Book-keeping of one robot's replay.
+
+    frames : frames yielded in total. observed_frames : frames with observed=True.
+    landmark_measurements : rows put into some ``z``.
+    robot_measurements : rows (inside the window) whose subject is a robot: not in ``z``.
+    out_of_window : measurement rows outside the replay window (before state 0 / after the last frame).
+    dropped_unknown : rows the loader dropped for unknown barcodes (``run.dropped[robot]``).
+    duplicate_odometry : odometry rows superseded by a later row with the same timestamp.
+    gaps_split : odometry intervals longer than ``max_gap``; substeps_added : extra frames they produced.
+    max_dt : largest ``dt`` of any frame [s].
+    """
+
+    robot: str
+    frames: int
+    observed_frames: int
+    landmark_measurements: int
+    robot_measurements: int
+    out_of_window: int
+    dropped_unknown: int
+    duplicate_odometry: int
+    gaps_split: int
+    substeps_added: int
+    max_dt: float
+
+
+def _robot(run: MrclamRun, robot: str | int) -> RobotData:
+    return run.robot(robot)
+
+
+def _rel(t: np.ndarray, t0: float) -> np.ndarray:
+    """Dataset times (Unix s, millisecond resolution) relative to t0, rounded to 1 us so that
+    equal timestamps in different files stay exactly equal after the subtraction."""
+    return np.round(t - t0, 6)
+
+
+def _odometry_knots(rd: RobotData, t0: float, delay: float = 0.0) -> tuple[np.ndarray, np.ndarray, int]:
+    """(times (M,) relative, controls (M, 2), n_duplicates): distinct odometry times (+ delay),
+    last row wins."""
+    t = _rel(rd.odometry[:, 0], t0 - delay)
+    last = np.ones(t.shape[0], dtype=bool)
+    last[:-1] = t[1:] != t[:-1]
+    return t[last], rd.odometry[last, 1:3], int((~last).sum())
+
+
+def _window(knot_t: np.ndarray, t_start: float | None, t_end: float | None) -> tuple[int, int]:
+    """Indices [a, b] (inclusive) of the knots inside [t_start, t_end]."""
+    a = 0 if t_start is None else int(np.searchsorted(knot_t, t_start, side="left"))
+    b = knot_t.shape[0] - 1 if t_end is None else int(np.searchsorted(knot_t, t_end, side="right")) - 1
+    return a, b
+
+
+class MrclamReplay(Iterator[Frame]):
+    """Iterator of one robot's ``Frame`` s (see the module docstring), with its book-keeping.
+
+    robot : id. t0 : the time offset [s, Unix] subtracted from the dataset's times.
+    control_delay : [s] the commands' assumed latency (see ``mrclam_frames``).
+    t_state0 : time [s, relative] of state 0 (the start of frame 1's control; ``initial_pose``).
+    counts : ``ReplayCounts``. t, dt : (F,) the frames' times and durations (precomputed).
+    ``len()`` is the number of frames not yet yielded.
+    """
+
+    def __init__(
+        self,
+        run: MrclamRun,
+        robot: str | int,
+        t_start: float | None = None,
+        t_end: float | None = None,
+        max_gap: float | None = DEFAULT_MAX_GAP,
+        control_delay: float = 0.0,
+    ):
+        rd = _robot(run, robot)
+        self.robot = rd.id
+        self.t0 = float(run.t0)
+        if max_gap is not None and not max_gap > 0:
+            raise ValueError(f"max_gap must be > 0 (or None), got {max_gap}")
+        self.control_delay = float(control_delay)
+        knot_t, knot_u, n_dup = _odometry_knots(rd, self.t0, self.control_delay)
+        a, b = _window(knot_t, t_start, t_end)
+        if b - a < 1:
+            raise ValueError(
+                f"{rd.id}: fewer than two odometry samples in [{t_start}, {t_end}] "
+                f"(odometry spans {knot_t[0]:.3f}..{knot_t[-1]:.3f} s relative to t0)"
+            )
+        kt, ku = knot_t[a : b + 1], knot_u[a : b + 1]
+        length = np.diff(kt)
+        n_int = length.shape[0]
+        if max_gap is None or not np.isfinite(max_gap):
+            m = np.ones(n_int, dtype=np.int64)
+        else:
+            m = np.maximum(1, np.ceil(length / max_gap - 1e-9)).astype(np.int64)
+        interval = np.repeat(np.arange(n_int), m)
+        j = np.arange(interval.shape[0]) - np.repeat(np.cumsum(m) - m, m) + 1  # 1..m within each
+        t = kt[interval] + j * (length[interval] / m[interval])
+        ends = j == m[interval]
+        t[ends] = kt[interval[ends] + 1]  # interval ends exactly at the odometry time
+        dt = np.diff(np.concatenate(([kt[0]], t)))
+        self.t_state0 = float(kt[0])
+        self.t = t
+        self.dt = dt
+        self._u = ku[:-1][interval]
+
+        # measurements -> first frame at/after them
+        ms = rd.measurements
+        tm = _rel(ms.t, self.t0)
+        inside = (tm >= kt[0]) & (tm <= t[-1])
+        frame_of = np.searchsorted(t, tm, side="left")
+        lm = inside & ~ms.is_robot
+        lm_idx = np.flatnonzero(lm)
+        ids_all = run.landmarks.index_of(ms.subject[lm_idx])
+        self._z = np.column_stack([ms.range[lm_idx], ms.bearing[lm_idx]])
+        self._ids = ids_all.astype(np.int64)
+        fr = frame_of[lm_idx]
+        # rows of frame f are self._z[self._lo[f]:self._hi[f]] (fr is non-decreasing)
+        self._lo = np.searchsorted(fr, np.arange(t.shape[0]), side="left")
+        self._hi = np.searchsorted(fr, np.arange(t.shape[0]), side="right")
+
+        self.counts = ReplayCounts(
+            robot=rd.id,
+            frames=int(t.shape[0]),
+            observed_frames=int(np.unique(fr).shape[0]),
+            landmark_measurements=int(lm_idx.shape[0]),
+            robot_measurements=int((inside & ms.is_robot).sum()),
+            out_of_window=int((~inside).sum()),
+            dropped_unknown=int(run.dropped.get(rd.id, 0)),
+            duplicate_odometry=n_dup,
+            gaps_split=int((m > 1).sum()),
+            substeps_added=int((m - 1).sum()),
+            max_dt=float(dt.max()),
+        )
+        self._next = 0
+
+    def __iter__(self) -> "MrclamReplay":
+        return self
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0]) - self._next
+
+    def __next__(self) -> Frame:
+        i = self._next
+        if i >= self.t.shape[0]:
+            raise StopIteration
+        self._next = i + 1
+        lo, hi = int(self._lo[i]), int(self._hi[i])
+        if hi > lo:
+            return Frame(
+                robot=self.robot,
+                step=i + 1,
+                t=float(self.t[i]),
+                dt=float(self.dt[i]),
+                control=self._u[i].copy(),
+                observed=True,
+                z=self._z[lo:hi].copy(),
+                ids=self._ids[lo:hi].copy(),
+            )
+        return Frame(robot=self.robot, step=i + 1, t=float(self.t[i]), dt=float(self.dt[i]), control=self._u[i].copy())
+
+
+def mrclam_frames(
+    run: MrclamRun,
+    robot: str | int,
+    t_start: float | None = None,
+    t_end: float | None = None,
+    max_gap: float | None = DEFAULT_MAX_GAP,
+    control_delay: float = 0.0,
+) -> MrclamReplay:
+    """Frames of ``robot`` (``"r1".."r5"`` or 1..5) in time order; see the module docstring.
+
+    t_start, t_end : window [s, relative to ``run.t0``]; state 0 is the first odometry time
+        >= t_start, the last frame ends at the last odometry time <= t_end (None: whole run).
+    max_gap : [s] longer odometry intervals are split into equal sub-steps holding the command.
+    control_delay : [s] treat every command as taking effect this long after its timestamp
+        (all frame times shift by it; measurements do not). Default 0 = the timestamps as logged;
+        ``sim.mrclam_noise`` finds ~0.2 s actuation latency on Dataset6.
+    Returns a ``MrclamReplay`` -- an iterator of ``Frame`` with ``.counts`` and ``.t0``.
+    """
+    return MrclamReplay(run, robot, t_start=t_start, t_end=t_end, max_gap=max_gap, control_delay=control_delay)
+
+
+def groundtruth_at(run: MrclamRun, robot: str | int, t: np.ndarray | float) -> np.ndarray:
+    """Ground-truth poses (T, 3) = (x, y, theta) of ``robot`` at times ``t`` (T,) [s, relative].
+
+    Linear interpolation of x, y and of the *unwrapped* heading (result wrapped to (-pi, pi]).
+    Rows outside the ground-truth time span are NaN (Robot1's ground truth of Dataset6 ends
+    128 s before its odometry does). A scalar ``t`` gives shape (1, 3).
+    """
+    gt = _robot(run, robot).groundtruth
+    tg = _rel(gt[:, 0], run.t0)
+    tq = np.atleast_1d(np.asarray(t, dtype=float))
+    out = np.empty((tq.shape[0], 3))
+    out[:, 0] = np.interp(tq, tg, gt[:, 1])
+    out[:, 1] = np.interp(tq, tg, gt[:, 2])
+    out[:, 2] = wrap_angle(np.interp(tq, tg, np.unwrap(gt[:, 3])))
+    out[(tq < tg[0]) | (tq > tg[-1]) | ~np.isfinite(tq)] = np.nan
+    return out
+
+
+def initial_pose(
+    run: MrclamRun, robot: str | int, t_start: float | None = None, control_delay: float = 0.0
+) -> np.ndarray:
+    """Ground-truth pose (3,) at the replay's state 0 -- the start of frame 1's control, i.e.
+    ``first_frame.t - first_frame.dt`` of ``mrclam_frames(run, robot, t_start, ...,
+    control_delay=control_delay)`` (the first odometry time >= ``t_start``). Raises
+    ``ValueError`` if ground truth does not cover it."""
+    rd = _robot(run, robot)
+    knot_t, _, _ = _odometry_knots(rd, run.t0, float(control_delay))
+    a, _ = _window(knot_t, t_start, None)
+    if a >= knot_t.shape[0]:
+        raise ValueError(f"{rd.id}: no odometry at or after t_start={t_start}")
+    pose = groundtruth_at(run, rd.id, knot_t[a])[0]
+    if not np.all(np.isfinite(pose)):
+        raise ValueError(f"{rd.id}: no ground truth at t={knot_t[a]:.3f} s (relative)")
+    return pose
+
+
+def landmark_positions(run: MrclamRun) -> np.ndarray:
+    """(L, 2) ground-truth landmark positions [m], row = landmark index used in ``Frame.ids``."""
+    return np.array(run.landmarks.xy)
