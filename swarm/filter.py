@@ -8,6 +8,7 @@ import numpy as np
 from sim.frames import Frame
 from sim.params import Params
 from swarm import fastslam2
+from swarm.fusion.types import RobotMap
 from swarm.motion import BicycleModel, MotionModel
 from swarm.particles import ParticleSet, draw_epoch, init_particles, neff
 
@@ -74,3 +75,16 @@ class FastSLAM2:
         spread = np.einsum("n,nli,nlj->lij", w, dev, dev)
         cov = spread + np.einsum("n,nlij->lij", w, s.lm_cov[:, ids])
         return LocalMap(ids, xy, cov, s.first_seen[ids].copy())
+
+    def summary(self, robot: str) -> RobotMap:
+        """The particle summary this robot publishes (float32 positions, as on the wire).
+
+        positions (L, N, 2) per-particle landmark means; covariances (L, 2, 2) the
+        particle-weighted mean of the per-particle covariances.
+        """
+        s = self.state
+        ids = np.flatnonzero(s.seen)
+        w = s.weights()
+        positions = np.ascontiguousarray(s.lm_mean[:, ids].transpose(1, 0, 2), dtype=np.float32)
+        cov = np.einsum("n,nlij->lij", w, s.lm_cov[:, ids]).astype(np.float32)
+        return RobotMap(robot, w, ids, positions, cov, s.first_seen[ids].copy())

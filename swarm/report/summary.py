@@ -1,0 +1,108 @@
+"""metrics.json content from a RunResult (pure: builds dicts, writes nothing)."""
+from __future__ import annotations
+
+import numpy as np
+
+from swarm.metrics import first_seen_trend, landmark_errors, map_errors, nanmean, nees, pose_rmse
+from swarm.runner import RunResult
+
+
+def _robot_block(res: RunResult, rid: str) -> dict:
+    m = res.final_local[rid]
+    truth = res.scenario.landmarks
+    errs = map_errors(m.ids, m.xy, truth)
+    block = {"landmark_rmse_m": errs["landmark_rmse_m"], "pose_rmse_m": pose_rmse(res.traj_est[rid], res.traj_true[rid]),
+             "landmarks": errs["n"], "x_err_m": errs["x_err_m"], "y_err_m": errs["y_err_m"]}
+    if len(m.ids):
+        block["median_nees"] = float(np.median(nees(m.ids, m.xy, m.cov, truth)))
+        block["first_seen_vs_error"] = first_seen_trend(m.first_seen, landmark_errors(m.ids, m.xy, truth))
+    return block
+
+
+def _method_block(curves: dict[str, list[dict]]) -> dict:
+    """Final errors averaged over robots."""
+    out = {}
+    for key in ("landmark_rmse_m", "x_err_m", "y_err_m", "mean_err_m"):
+        out[key] = nanmean([c[-1][key] for c in curves.values() if c])
+    return out
+
+
+def _curve(curves: dict[str, list[dict]], key: str) -> list[float]:
+    rows = np.array([[c[key] for c in series] for series in curves.values()], dtype=float)
+    with np.errstate(all="ignore"):
+        return [None if not np.isfinite(v) else round(float(v), 6) for v in np.nanmean(rows, axis=0)] \
+            if np.isfinite(rows).any() else [None] * rows.shape[1]
+
+
+def _post_rendezvous(res: RunResult, curves: dict[str, list[dict]]) -> float:
+    if res.rendezvous_step is None:
+        return float("nan")
+    keep = [i for i, s in enumerate(res.record_steps) if s >= res.rendezvous_step]
+    return nanmean([c[i]["mean_err_m"] for c in curves.values() for i in keep])
+
+
+def _landmarks(res: RunResult) -> list[dict]:
+    truth = res.scenario.landmarks
+    rows = []
+    for lid in range(len(truth)):
+        row = {"id": lid, "first_seen_step": {}, "final_err_m": {}, "seen_by": []}
+        for rid, m in res.final_local.items():
+            hit = np.flatnonzero(m.ids == lid)
+            if hit.size:
+                i = hit[0]
+                row["seen_by"].append(rid)
+                row["first_seen_step"][rid] = int(m.first_seen[i])
+                row["final_err_m"][rid] = float(np.hypot(*(m.xy[i] - truth[lid])))
+        if res.final_fused:
+            row["fused_err_m"] = _fused_landmark_errors(res, lid)
+        rows.append(row)
+    return rows
+
+
+def _fused_landmark_errors(res: RunResult, lid: int) -> dict:
+    out = {}
+    for method, per_robot in res.final_fused.items():
+        errs = [float(np.hypot(*(f.positions[i] - res.scenario.landmarks[lid])))
+                for f in per_robot.values() for i in np.flatnonzero(f.ids == lid)[:1]]
+        out[method] = nanmean(errs) if errs else None
+    return out
+
+
+def robot_weights(res: RunResult) -> dict:
+    """The paper's Table 2: per method, per landmark seen by >= 2 robots, each robot's weight."""
+    out = {}
+    for method, per_robot in res.final_fused.items():
+        if not per_robot:
+            continue
+        f = per_robot[sorted(per_robot)[0]]
+        rows = {}
+        for i, lid in enumerate(f.ids):
+            w = f.weights[i]
+            if np.count_nonzero(w) >= 2:
+                rows[str(int(lid))] = {r: round(float(x), 4) for r, x in zip(f.robots, w) if x > 0}
+        out[method] = rows
+    return out
+
+
+def build_metrics(res: RunResult, wall_s: float) -> dict:
+    """The metrics.json object of a run (see README for the fields)."""
+    sc = res.scenario
+    methods = {"fastslam2": _method_block(res.local_curves)}
+    curve = {"step": list(res.record_steps),
+             "fastslam2": {k: _curve(res.local_curves, k) for k in ("x_err_m", "y_err_m", "mean_err_m")}}
+    for method, curves in res.fused_curves.items():
+        methods[method] = _method_block(curves)
+        curve[method] = {k: _curve(curves, k) for k in ("x_err_m", "y_err_m", "mean_err_m")}
+    out = {"scenario": sc.name, "seed": res.seed, "steps": sc.steps, "particles": sc.params.particles,
+           "wall_s": round(wall_s, 3), "robots": {rid: _robot_block(res, rid) for rid in sc.robot_ids()},
+           "methods": methods, "curve": curve, "landmarks": _landmarks(res),
+           "rendezvous_step": res.rendezvous_step}
+    if res.fused_curves:
+        out["post_rendezvous_mean_err_m"] = {"fastslam2": _post_rendezvous(res, res.local_curves)}
+        out["post_rendezvous_mean_err_m"].update({m: _post_rendezvous(res, c) for m, c in res.fused_curves.items()})
+        out["robot_weights"] = robot_weights(res)
+        out["first_fused_step"] = res.first_fused_step
+        out["honest_robots"] = sorted(next(iter(res.fused_curves.values())).keys())
+    if res.association is not None:
+        out["association"] = res.association
+    return out
