@@ -8,10 +8,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from swarm.cli import simulate
+from swarm.cli import experiment, simulate
+from swarm.cli import status
 from swarm.cli.errors import UsageError
 
-COMMANDS = {"simulate": simulate}
+COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,6 +1,7 @@
 """Write a run's outputs into a directory: metrics.json, TUM trajectories, map CSVs, plots."""
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -62,3 +63,12 @@ def write_map_csv(path: Path, ids: np.ndarray, xy: np.ndarray, extra: dict[str, 
     fmt = ["%d", "%.6f", "%.6f"] + ["%.6g"] * len(extra or {})
     np.savetxt(path, np.column_stack(cols) if len(ids) else np.zeros((0, len(cols))), fmt=fmt,
                delimiter=",", header=header, comments="")
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """Rows of dicts as CSV (the union of their keys as header, in first-seen order)."""
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)

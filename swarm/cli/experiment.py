@@ -1,0 +1,61 @@
+"""``cslam experiment``: a scenario over many seeds in parallel; tables, paired tests, a plot."""
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from swarm.cli.progress import progress_bar
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    """Register the subcommand."""
+    p = sub.add_parser("experiment", help="run a scenario over many seeds and compare fusion rules")
+    p.add_argument("--scenario", default="paper-square", help="built-in name or JSON file")
+    p.add_argument("--seeds", type=int, default=20, help="number of seeds (default 20)")
+    p.add_argument("--first-seed", type=int, default=1, help="first seed (default 1)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
+    p.add_argument("--fusion", default="all", help="comma-separated fusion methods or 'all'")
+    p.add_argument("--steps", type=int, default=None, help="override the scenario's step count")
+    p.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds")
+    p.add_argument("--out", default="out/experiment", help="output directory")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None)
+    p.set_defaults(run=run, association="id")
+    return p
+
+
+def _collect(sc, methods, seeds, jobs, progress) -> list[dict]:
+    from swarm.experiment import run_seed
+    from swarm.fusion.types import FusionParams
+
+    records = []
+    ctx = multiprocessing.get_context("spawn")
+    with progress_bar(len(seeds), f"{sc.name} x {len(seeds)} seeds", progress) as update, \
+            ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=ctx) as pool:
+        futures = [pool.submit(run_seed, sc, s, methods, FusionParams()) for s in seeds]
+        for i, fut in enumerate(as_completed(futures), 1):
+            records.append(fut.result())
+            update(i)
+    return sorted(records, key=lambda r: r["seed"])
+
+
+def run(args) -> int:
+    """Run every seed, then write records.csv, table.md/.csv, paired.csv, experiment.json, experiment.png."""
+    from swarm.cli.errors import UsageError
+    from swarm.cli.simulate import load, parse_methods
+    from swarm.report.files import prepare_dir
+    from swarm.report.experiment import write_experiment
+
+    if args.seeds < 1:
+        raise UsageError("--seeds must be >= 1")
+    sc = load(args)
+    methods = parse_methods(args.fusion, len(sc.robots) < 2)
+    out = prepare_dir(args.out)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    records = _collect(sc, methods, seeds, args.jobs, args.progress)
+    summary = write_experiment(Path(out), sc, ["fastslam2"] + methods, records)
+    print(summary)
+    return 0
+

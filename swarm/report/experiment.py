@@ -1,0 +1,80 @@
+"""Files of ``cslam experiment``: per-seed records, per-method table, paired tests, plot."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from swarm.experiment import fault_factors, interval, paired
+from swarm.report.files import write_csv, write_json
+
+
+def method_table(records: list[dict], methods: list[str]) -> list[dict]:
+    """Per method: mean and 95% interval of final landmark RMSE and post-rendezvous error."""
+    rows = []
+    for m in methods:
+        r_mean, r_lo, r_hi = interval([r[f"{m}.rmse"] for r in records])
+        p_mean, p_lo, p_hi = interval([r[f"{m}.post"] for r in records])
+        rows.append({"method": m, "rmse_mean_m": r_mean, "rmse_lo_m": r_lo, "rmse_hi_m": r_hi,
+                     "post_mean_m": p_mean, "post_lo_m": p_lo, "post_hi_m": p_hi, "seeds": len(records)})
+    return rows
+
+
+def _fmt(x: float) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:.3f}"
+
+
+def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict | None) -> str:
+    """The Markdown report: method table, paired comparisons, fault factors."""
+    lines = [f"# {scenario}: {table[0]['seeds']} seeds", "",
+             "| method | final landmark RMSE [m] (95% CI) | post-rendezvous mean error [m] (95% CI) |",
+             "| --- | --- | --- |"]
+    for r in table:
+        lines.append(f"| {r['method']} | {_fmt(r['rmse_mean_m'])} ({_fmt(r['rmse_lo_m'])}-{_fmt(r['rmse_hi_m'])}) "
+                     f"| {_fmt(r['post_mean_m'])} ({_fmt(r['post_lo_m'])}-{_fmt(r['post_hi_m'])}) |")
+    lines += ["", "Paired per-seed comparisons (A wins = A has the lower error):", "",
+              "| metric | A | B | A wins | B wins | mean(A-B) [m] | Wilcoxon p |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for p in pairs:
+        lines.append(f"| {p['metric']} | {p['a']} | {p['b']} | {p['a_wins']} | {p['b_wins']} "
+                     f"| {p['mean_diff_m']:+.3f} | {_fmt(p['wilcoxon_p'])} |")
+    if factors:
+        lines += ["", "Fault factor (fused error with the fault / without, mean over seeds):", "",
+                  "| method | all | majority (>= 2 honest) | contested (1 honest + faulty) |", "| --- | --- | --- | --- |"]
+        for m, f in factors.items():
+            lines.append(f"| {m} | {_fmt(f['all'])} | {_fmt(f['majority'])} | {_fmt(f['contested'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(path: Path, records: list[dict], methods: list[str]) -> None:
+    """Box plot per method of the post-rendezvous error and the final RMSE."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for ax, metric, title in zip(axes, ("post", "rmse"), ("post-rendezvous mean error [m]", "final landmark RMSE [m]")):
+        data = [[r[f"{m}.{metric}"] for r in records if np.isfinite(r[f"{m}.{metric}"])] for m in methods]
+        ax.boxplot(data, tick_labels=methods, showmeans=True)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_experiment(out: Path, scenario, methods: list[str], records: list[dict]) -> str:
+    """Write every experiment file into ``out``; returns the Markdown report."""
+    table = method_table(records, methods)
+    pairs = paired(records, methods, "post") + paired(records, methods, "rmse")
+    fused = [m for m in methods if m != "fastslam2"]
+    factors = fault_factors(records, fused) if scenario.faults else None
+    write_csv(out / "records.csv", records)
+    write_csv(out / "table.csv", table)
+    write_csv(out / "paired.csv", pairs)
+    report = markdown(scenario.name, table, pairs, factors)
+    (out / "table.md").write_text(report)
+    write_json(out / "experiment.json", {"scenario": scenario.name, "methods": methods, "table": table,
+                                         "paired": pairs, "fault_factors": factors, "records": records})
+    plot(out / "experiment.png", records, methods)
+    return report

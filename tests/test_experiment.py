@@ -1,0 +1,34 @@
+"""``cslam experiment``: parallel seeds, tables, paired statistics, fault factors."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from swarm.experiment import interval, paired
+
+
+def test_interval_and_paired_statistics():
+    mean, lo, hi = interval([1.0, 2.0, 3.0, float("nan")])
+    assert mean == 2.0 and lo < 2.0 < hi
+    recs = [{"seed": s, "a.post": 1.0 + 0.01 * s, "b.post": 2.0 + 0.02 * s} for s in range(10)]
+    (row,) = paired(recs, ["a", "b"], "post")
+    assert row["a_wins"] == 10 and row["b_wins"] == 0 and row["wilcoxon_p"] < 0.01
+
+
+def test_experiment_cli_on_byzantine(tmp_path):
+    out = tmp_path / "exp"
+    res = subprocess.run([sys.executable, "-m", "swarm.cli.main", "experiment", "--scenario", "byzantine-5",
+                          "--seeds", "2", "--steps", "900", "--fusion", "mp,robust", "--jobs", "2", "--out", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    data = json.loads((out / "experiment.json").read_text())
+    assert [r["method"] for r in data["table"]] == ["fastslam2", "mp", "robust"]
+    assert len(data["records"]) == 2 and {r["seed"] for r in data["records"]} == {1, 2}
+    for rec in data["records"]:
+        assert rec["n.majority"] > 0 and np.isfinite(rec["robust.err.majority"])
+    assert set(data["fault_factors"]) == {"mp", "robust"}
+    assert all(p["a_wins"] + p["b_wins"] <= p["n"] for p in data["paired"])
+    for name in ("table.md", "table.csv", "paired.csv", "records.csv", "experiment.png"):
+        assert (out / name).stat().st_size > 0
+    assert "| robust |" in (out / "table.md").read_text()
