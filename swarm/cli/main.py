@@ -10,6 +10,7 @@ import sys
 
 from swarm.cli import experiment, simulate
 from swarm.cli import status
+from swarm.cli import status
 from swarm.cli.errors import UsageError
 
 COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status}

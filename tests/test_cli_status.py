@@ -1,0 +1,235 @@
+"""``cslam status`` against fake robots: real Zenoh peer sessions in helper processes.
+
+Each fake node listens on its own tcp/127.0.0.1 port (multicast off), holds a liveliness
+token and answers an encoded ``Status`` on its status key. ``r9`` is remembered by the
+others (in their peers_alive / peer_map_age_s) but never runs, so it must be listed
+with ``"alive": false``. The CLI is run as a cold subprocess in client mode.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from protocol.transport import free_tcp_port, loopback_endpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "swarm.cli.main", "status"]
+
+FAKE_NODE = r"""
+import os, queue, sys, threading, time
+from protocol import keys
+from protocol.codec import encode
+from protocol.messages import Status
+from protocol.transport import ZenohOptions, loopback_endpoint, open_session
+
+swarm, role, name, own = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+seeds = [int(p) for p in sys.argv[5].split(",") if p]
+peers = [p for p in sys.argv[6].split(",") if p]
+garbage = len(sys.argv) > 7 and sys.argv[7] == "garbage"
+if role == "world":
+    key, token = keys.world_status(swarm), keys.world_alive(swarm)
+    st = Status(role="world", id=name, pid=os.getpid(), step=120, lag_s=0.0)
+else:
+    key, token = keys.status(swarm, name), keys.alive(swarm, name)
+    st = Status(role="robot", id=name, pid=os.getpid(), step=100 + own % 7, lag_s=0.25,
+                landmarks_local=12, landmarks_fused=20, neff=42.5, peers_alive=peers,
+                peer_map_age_s={p: 1.5 for p in peers}, rejected={"stale": 3})
+payload = b"\xc1not msgpack" if garbage else encode(st)
+opts = ZenohOptions(listen=(loopback_endpoint(own),), multicast_scouting=False,
+                    connect=tuple(loopback_endpoint(s) for s in seeds))
+queries = queue.Queue()
+with open_session(opts) as session, session.liveliness().declare_token(token), \
+        session.declare_queryable(key, queries.put):
+    print("ready", flush=True)
+    while True:
+        query = queries.get()
+        with query:
+            query.reply(key, payload)
+        del query
+"""
+
+
+def _env() -> dict:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("RUST_LOG", None)
+    return env
+
+
+@contextlib.contextmanager
+def _nodes(specs: list[tuple]):
+    """Start fake nodes (role, name, port, seeds, peers[, "garbage"]); kill them all after."""
+    swarm = "t" + uuid.uuid4().hex[:12]
+    procs: list[subprocess.Popen] = []
+    try:
+        for role, name, port, seeds, peers, *flag in specs:
+            argv = [sys.executable, "-c", FAKE_NODE, swarm, role, name, str(port),
+                    ",".join(map(str, seeds)), ",".join(peers), *flag]
+            procs.append(subprocess.Popen(argv, env=_env(), stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True))
+        for p in procs:
+            line = p.stdout.readline()
+            assert line.strip() == "ready", p.stderr.read()[-2000:] if p.poll() is not None else line
+        yield swarm
+    finally:
+        for p in procs:
+            p.kill()
+        for p in procs:
+            p.wait(timeout=10)
+            p.stdout.close()
+            p.stderr.close()
+
+
+def _status(*args: str, timeout: float = 30) -> tuple[subprocess.CompletedProcess, float]:
+    t0 = time.monotonic()
+    proc = subprocess.run(CLI + list(args), env=_env(), capture_output=True, text=True,
+                          timeout=timeout)
+    return proc, time.monotonic() - t0
+
+
+def _until_meshed(port: int, swarm: str, want: set[str]) -> None:
+    """Wait until a client via `port` sees every wanted robot (gossip mesh complete)."""
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        proc, _ = _status("--json", "--swarm", swarm, "--connect", loopback_endpoint(port),
+                          "--no-multicast-scouting", "--timeout", "1")
+        if proc.returncode == 0:
+            got = {r["id"] for r in json.loads(proc.stdout)["robots"] if r["answered"]}
+            if want <= got:
+                return
+        time.sleep(0.1)
+    pytest.fail(f"robots {want} never all answered via port {port}")
+
+
+@pytest.fixture(scope="module")
+def swarm3():
+    """world + r1, r2, r3 in a full mesh seeded by the world; r9 remembered but absent."""
+    pw, p1, p2, p3 = (free_tcp_port() for _ in range(4))
+    specs = [("world", "world", pw, [], []),
+             ("robot", "r1", p1, [pw], ["r2", "r3", "r9"]),
+             ("robot", "r2", p2, [pw], ["r1", "r3"]),
+             ("robot", "r3", p3, [pw, p1], ["r1", "r2", "r9"])]
+    with _nodes(specs) as swarm:
+        _until_meshed(p1, swarm, {"r1", "r2", "r3"})
+        yield swarm, {"world": pw, "r1": p1, "r2": p2, "r3": p3}
+
+
+def test_json_lists_every_robot_and_the_world(swarm3):
+    swarm, ports = swarm3
+    proc, wall = _status("--json", "--swarm", swarm, "--connect", loopback_endpoint(ports["r2"]),
+                         "--no-multicast-scouting")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(proc.stdout)  # the whole stdout is exactly one JSON object
+    assert set(doc) == {"world", "robots"}
+    assert doc["world"]["id"] == "world" and doc["world"]["step"] == 120
+    ids = [r["id"] for r in doc["robots"]]
+    assert ids == ["r1", "r2", "r3", "r9"]  # sorted by id
+    by = {r["id"]: r for r in doc["robots"]}
+    for rid in ("r1", "r2", "r3"):
+        r = by[rid]
+        assert r["alive"] is True and r["answered"] is True and r["liveliness"] is True
+        assert r["step"] == 100 + ports[rid] % 7
+        assert r["lag_s"] == 0.25 and r["landmarks_local"] == 12 and r["landmarks_fused"] == 20
+        assert r["neff"] == 42.5 and r["rejected"] == {"stale": 3}
+        assert isinstance(r["pid"], int) and r["pid"] > 0
+    assert by["r1"]["peers_alive"] == ["r2", "r3", "r9"]
+    assert by["r1"]["peer_map_age_s"] == {"r2": 1.5, "r3": 1.5, "r9": 1.5}
+    silent = by["r9"]
+    assert silent["alive"] is False and silent["answered"] is False
+    assert silent["liveliness"] is False and silent["remembered_by"] == ["r1", "r3"]
+    assert silent["step"] is None and silent["pid"] is None
+    # every node alive answered, so the command stops early instead of waiting --timeout 2 s
+    assert wall < 2.0, f"took {wall:.2f} s"
+
+
+def test_cold_wall_time(swarm3, record_property):
+    swarm, ports = swarm3
+    walls = []
+    for _ in range(3):
+        proc, wall = _status("--json", "--swarm", swarm, "--connect",
+                             loopback_endpoint(ports["r1"]), "--no-multicast-scouting")
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert len(json.loads(proc.stdout)["robots"]) == 4
+        walls.append(wall)
+    record_property("cslam_status_cold_wall_s", round(min(walls), 3))
+    print(f"\ncold `cslam status --json` wall time: {', '.join(f'{w:.3f}' for w in walls)} s")
+    assert max(walls) < 5.0
+
+
+def test_table_prints_every_id(swarm3):
+    swarm, ports = swarm3
+    proc, _ = _status("--swarm", swarm, "--connect", loopback_endpoint(ports["world"]),
+                      "--no-multicast-scouting")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for rid in ("r1", "r2", "r3", "r9"):
+        assert rid in proc.stdout
+    assert "world" in proc.stdout and "silent" in proc.stdout
+
+
+def test_dead_endpoint_first_then_a_live_one(swarm3):
+    """Endpoints are tried one at a time: a dead one first costs little."""
+    swarm, ports = swarm3
+    dead = loopback_endpoint(free_tcp_port())
+    proc, wall = _status("--json", "--swarm", swarm, "--connect", dead, "--connect",
+                         loopback_endpoint(ports["r3"]), "--no-multicast-scouting")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert {r["id"] for r in json.loads(proc.stdout)["robots"]} == {"r1", "r2", "r3", "r9"}
+    assert dead in proc.stderr
+    assert wall < 5.0
+
+
+def test_other_swarm_sees_nothing(swarm3):
+    _, ports = swarm3
+    proc, _ = _status("--json", "--swarm", "nobody" + uuid.uuid4().hex[:8], "--connect",
+                      loopback_endpoint(ports["r1"]), "--no-multicast-scouting", "--timeout", "0.5")
+    assert proc.returncode == 1
+    assert json.loads(proc.stdout) == {"world": None, "robots": []}
+
+
+def test_nothing_running_exits_1():
+    proc, wall = _status("--json", "--connect", loopback_endpoint(free_tcp_port()),
+                         "--no-multicast-scouting")
+    assert proc.returncode == 1
+    assert json.loads(proc.stdout) == {"world": None, "robots": []}
+    assert "nothing answered" in proc.stderr
+    assert wall < 5.0
+
+
+def test_nothing_running_table_exits_1():
+    proc, _ = _status("--connect", loopback_endpoint(free_tcp_port()), "--no-multicast-scouting",
+                      "--timeout", "0.5")
+    assert proc.returncode == 1
+    assert "nothing answered" in proc.stderr
+
+
+def test_undecodable_reply_is_skipped_and_counted():
+    p1, p2 = free_tcp_port(), free_tcp_port()
+    with _nodes([("robot", "r1", p1, [], ["r2"]),
+                 ("robot", "r2", p2, [p1], ["r1"], "garbage")]) as swarm:
+        _until_meshed(p1, swarm, {"r1"})
+        deadline = time.monotonic() + 10
+        while True:  # until r2's garbage reply is routed to the client too
+            proc, _ = _status("--json", "--swarm", swarm, "--connect", loopback_endpoint(p1),
+                              "--no-multicast-scouting", "--timeout", "1")
+            if "skipped" in proc.stderr or time.monotonic() > deadline:
+                break
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(proc.stdout)
+    by = {r["id"]: r for r in doc["robots"]}
+    assert by["r1"]["alive"] is True
+    assert by["r2"]["answered"] is False and by["r2"]["alive"] is False
+    assert by["r2"]["liveliness"] is True  # its token is there, its reply was junk
+    assert "skipped 1 status reply" in proc.stderr
+
+
+def test_bad_swarm_name_is_usage_error():
+    proc, _ = _status("--swarm", "no/slash", "--no-multicast-scouting")
+    assert proc.returncode == 2
+    assert "invalid swarm" in proc.stderr
