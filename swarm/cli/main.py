@@ -10,7 +10,6 @@ import sys
 
 from swarm.cli import experiment, simulate
 from swarm.cli import status
-from swarm.cli import status
 from swarm.cli.errors import UsageError
 
 COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status}
