@@ -1,13 +1,13 @@
 """True vehicle motion and Bailey's waypoint steering (``compute_steering.m``)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from sim.params import Params
 from swarm.geometry import wrap_angle
-from swarm.motion import BicycleModel
 
 
 @dataclass
@@ -46,10 +46,10 @@ def steer(driver: Driver, pose: np.ndarray, p: Params) -> float:
                 driver.done = True
                 return driver.steer
         wp = driver.waypoints[driver.iwp]
-    delta = wrap_angle(np.arctan2(wp[1] - pose[1], wp[0] - pose[0]) - pose[2] - driver.steer)
+    delta = wrap_angle(math.atan2(wp[1] - pose[1], wp[0] - pose[0]) - pose[2] - driver.steer)
     max_delta = p.steer_rate * p.dt
-    delta = float(np.clip(delta, -max_delta, max_delta))
-    driver.steer = float(np.clip(driver.steer + delta, -p.max_steer, p.max_steer))
+    delta = min(max(delta, -max_delta), max_delta)
+    driver.steer = min(max(driver.steer + delta, -p.max_steer), p.max_steer)
     return driver.steer
 
 
@@ -67,5 +67,8 @@ def drive_step(driver: Driver, pose: np.ndarray, p: Params, rng: np.random.Gener
     if driver.done:
         return pose.copy(), np.zeros(2)
     u = np.array([p.speed, g])
-    new_pose = BicycleModel(p.wheelbase).move(pose[None, :], u, p.dt)[0]  # eq. 1
+    step = p.speed * p.dt
+    heading = g + pose[2]
+    new_pose = np.array([pose[0] + step * math.cos(heading), pose[1] + step * math.sin(heading),  # eq. 1
+                         wrap_angle(pose[2] + step * math.sin(g) / p.wheelbase)])
     return new_pose, u + noise

@@ -13,7 +13,7 @@ import numpy as np
 
 from swarm.gauss import EPS, chol, inv2, log_gauss, log_gauss2
 from swarm.geometry import wrap_angle
-from swarm.motion import MotionModel
+from swarm.motion import MotionModel, propagate_covariance
 from swarm.particles import EpochDraws, ParticleSet, ensure_capacity, neff, resample, stratified_indices
 
 
@@ -23,8 +23,8 @@ def predict(ps: ParticleSet, u: np.ndarray, dt: float, motion: MotionModel, Q: n
     Pv = Gv Pv Gv^T + Gu Q Gu^T (Bailey's predict.m, no sampling: FastSLAM 2.0 samples
     from the proposal instead).  Q : (2, 2) control noise covariance.
     """
-    gv, gu = motion.jacobians(ps.pose, u, dt)
-    cov = gv @ ps.pose_cov @ np.swapaxes(gv, 1, 2) + gu @ Q @ np.swapaxes(gu, 1, 2)
+    a, gu = motion.linearise(ps.pose, u, dt)
+    cov = propagate_covariance(ps.pose_cov, a, gu, Q)
     return replace(ps, pose=motion.move(ps.pose, u, dt), pose_cov=cov)
 
 

@@ -40,6 +40,7 @@ class FastSLAM2:
         self.step_count = 0
         self.duplicates_dropped = 0
         self._Q, self._R = params.Q, params.R
+        self._w = self.state.weights()  # weights change only at observation epochs
 
     def step(self, frame: Frame) -> None:
         """Predict with the frame's control; on an observation epoch, update with its landmarks."""
@@ -52,6 +53,7 @@ class FastSLAM2:
             draws = draw_epoch(self.rng, self.state.n)
             self.state = fastslam2.observe(self.state, frame.z[order], frame.ids[order], frame.step,
                                            self._R, self.params.neff_ratio, draws)
+            self._w = self.state.weights()
 
     def neff(self) -> float:
         """Effective sample size of the current weights."""
@@ -59,7 +61,7 @@ class FastSLAM2:
 
     def pose_estimate(self) -> np.ndarray:
         """Weighted mean pose (3,): mean x, y; circular mean heading."""
-        w = self.state.weights()
+        w = self._w
         p = self.state.pose
         phi = np.arctan2(w @ np.sin(p[:, 2]), w @ np.cos(p[:, 2]))
         return np.array([w @ p[:, 0], w @ p[:, 1], phi])

@@ -1,7 +1,11 @@
 """Small geometric helpers shared by the filter, the simulator and the metrics."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -9,7 +13,9 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
 
     a : array of any shape (rad). Returns an array of the same shape (rad).
     """
-    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    if isinstance(a, float):
+        return math.pi - math.fmod(math.fmod(math.pi - a, TWO_PI) + TWO_PI, TWO_PI)
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), TWO_PI)
     return float(w) if np.ndim(w) == 0 else w
 
 

@@ -5,7 +5,6 @@ Landmark estimates are (ids (L,), xy (L, 2)) pairs; truth is (M, 2) indexed by i
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 from swarm.gauss import inv2
 
@@ -55,6 +54,8 @@ def first_seen_trend(first_seen: np.ndarray, errors: np.ndarray) -> dict:
     """
     if len(errors) < 3:
         return {"spearman_rho": float("nan"), "p_value": float("nan"), "n": int(len(errors))}
+    from scipy import stats  # imported here: scipy.stats costs ~1 s of start-up
+
     res = stats.spearmanr(first_seen, errors)
     return {"spearman_rho": float(res.statistic), "p_value": float(res.pvalue), "n": int(len(errors))}
 

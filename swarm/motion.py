@@ -21,9 +21,39 @@ class MotionModel(Protocol):
         """New poses (N, 3) from poses (N, 3), control u (2,), dt [s]."""
         ...
 
+    def linearise(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(a (N, 2), Gu (N, 3, 2)): Gv = I + a e_phi^T (x, y depend on the heading), and
+        Gu = d move / d control.  ``jacobians`` is the full-matrix form of the same."""
+        ...
+
     def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(Gv (N, 3, 3), Gu (N, 3, 2)): d move / d pose and d move / d control."""
         ...
+
+
+def full_gv(a: np.ndarray) -> np.ndarray:
+    """Gv (N, 3, 3) = I + a e_phi^T from the heading column a (N, 2)."""
+    gv = np.tile(np.eye(3), (a.shape[0], 1, 1))
+    gv[:, 0, 2], gv[:, 1, 2] = a[:, 0], a[:, 1]
+    return gv
+
+
+def propagate_covariance(P: np.ndarray, a: np.ndarray, gu: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Gv P Gv^T + Gu Q Gu^T (N, 3, 3) for Gv = I + a e_phi^T, without 3x3 matrix products.
+
+    P : (N, 3, 3) symmetric; a : (N, 2); gu : (N, 3, 2); Q : (2, 2).
+    With A = [a; 0] (N, 3) and p = P[:, :, 2]:  Gv P Gv^T = P + A p^T + p A^T + P_phiphi A A^T.
+    """
+    A = np.zeros((a.shape[0], 3))
+    A[:, :2] = a
+    p = P[:, :, 2]
+    outer = A[:, :, None] * p[:, None, :]
+    out = P + outer + np.swapaxes(outer, 1, 2) + P[:, 2, 2, None, None] * (A[:, :, None] * A[:, None, :])
+    for j in range(2):
+        for k in range(2):
+            if Q[j, k] != 0.0:
+                out = out + Q[j, k] * (gu[:, :, j, None] * gu[:, None, :, k])
+    return out
 
 
 @dataclass(frozen=True)
@@ -45,23 +75,24 @@ class BicycleModel:
         out[:, 2] = wrap_angle(pose[:, 2] + v * dt * np.sin(g) / self.wheelbase)
         return out
 
-    def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Gv (N, 3, 3) and Gu (N, 3, 2) of eq. 1 at ``pose`` (Bailey's predict.m)."""
+    def linearise(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Heading column a (N, 2) of Gv and Gu (N, 3, 2) of eq. 1 at ``pose`` (Bailey's predict.m)."""
         v, g = float(u[0]), float(u[1])
-        n = pose.shape[0]
         s, c = np.sin(g + pose[:, 2]), np.cos(g + pose[:, 2])
-        gv = np.zeros((n, 3, 3))
-        gv[:, 0, 0] = gv[:, 1, 1] = gv[:, 2, 2] = 1.0
-        gv[:, 0, 2] = -v * dt * s
-        gv[:, 1, 2] = v * dt * c
-        gu = np.empty((n, 3, 2))
+        a = np.column_stack([-v * dt * s, v * dt * c])
+        gu = np.empty((pose.shape[0], 3, 2))
         gu[:, 0, 0] = dt * c
         gu[:, 0, 1] = -v * dt * s
         gu[:, 1, 0] = dt * s
         gu[:, 1, 1] = v * dt * c
         gu[:, 2, 0] = dt * np.sin(g) / self.wheelbase
         gu[:, 2, 1] = v * dt * np.cos(g) / self.wheelbase
-        return gv, gu
+        return a, gu
+
+    def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Gv (N, 3, 3) and Gu (N, 3, 2) of eq. 1 at ``pose``."""
+        a, gu = self.linearise(pose, u, dt)
+        return full_gv(a), gu
 
 
 @dataclass(frozen=True)
@@ -87,17 +118,18 @@ class UnicycleModel:
         out[:, 2] = wrap_angle(phi + w * dt)
         return out
 
-    def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Gv (N, 3, 3) = d move / d pose and Gu (N, 3, 2) = d move / d (v, omega)."""
+    def linearise(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Heading column a (N, 2) of Gv and Gu (N, 3, 2) = d move / d (v, omega)."""
         v = float(u[0])
-        n = pose.shape[0]
         s, c = np.sin(pose[:, 2]), np.cos(pose[:, 2])
-        gv = np.zeros((n, 3, 3))
-        gv[:, 0, 0] = gv[:, 1, 1] = gv[:, 2, 2] = 1.0
-        gv[:, 0, 2] = -v * dt * s
-        gv[:, 1, 2] = v * dt * c
-        gu = np.zeros((n, 3, 2))
+        a = np.column_stack([-v * dt * s, v * dt * c])
+        gu = np.zeros((pose.shape[0], 3, 2))
         gu[:, 0, 0] = dt * c
         gu[:, 1, 0] = dt * s
         gu[:, 2, 1] = dt
-        return gv, gu
+        return a, gu
+
+    def jacobians(self, pose: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Gv (N, 3, 3) = d move / d pose and Gu (N, 3, 2) = d move / d (v, omega)."""
+        a, gu = self.linearise(pose, u, dt)
+        return full_gv(a), gu
