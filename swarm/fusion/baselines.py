@@ -1,0 +1,106 @@
+"""Reference fusion rules on the robots' local estimates: mean, best, gm, robust.
+
+They use only the local estimates z_c (eq. 15) and, for ``best``, the particle spread,
+never the particles themselves, so they cost a few array operations per round. Like
+the MP rules, a landmark seen by one robot keeps that robot's estimate (weight 1).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from swarm.fusion.median import geometric_median, weiszfeld_weights
+from swarm.fusion.stack import Stack, fused_map, stack_maps
+from swarm.fusion.types import FusedMap, FusionParams, RobotMap
+
+
+def mean(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+    """Plain average of the local estimates of the robots that saw each landmark.
+
+    maps : the robots' RobotMaps; params unused. W[c] = 1/|C|, z = sum_c W[c] z_c.
+    """
+    stack = stack_maps(maps, with_particles=False)
+    return fused_map(stack, stack.seen / stack.seen.sum(axis=1, keepdims=True))
+
+
+def best(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+    """The local estimate of the robot with the smallest particle spread per landmark.
+
+    Spread = weighted RMS distance of a robot's particles to their mean [m] (unseen
+    robots have infinite spread). Ties go to the first robot by name.
+    """
+    stack = stack_maps(maps, with_particles=False)
+    weights = np.zeros(stack.seen.shape)
+    weights[np.arange(stack.ids.size), np.argmin(stack.spread, axis=1)] = 1.0
+    return fused_map(stack, weights)
+
+
+def local_median(stack: Stack, params: FusionParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Geometric median of each landmark's local estimates, equal robot weights.
+
+    Returns (medians (L, 2) [m], effective robot weights (L, C) with
+    median = sum_c W[c] z_c at the Weiszfeld fixed point, iterations (L,)).
+    """
+    medians = stack.local[:, 0].copy()  # single-robot rows: that robot's estimate
+    weights = stack.seen.astype(float)
+    iterations = np.zeros(stack.ids.size, dtype=np.int64)
+    rows = np.flatnonzero(stack.shared)
+    if rows.size:
+        pts, seen = stack.local[rows], stack.seen[rows].astype(float)
+        medians[rows], iterations[rows] = geometric_median(
+            pts, seen, params.tol, params.max_iter, newton=params.newton)
+        weights[rows] = weiszfeld_weights(pts, seen, medians[rows])
+    single = ~stack.shared
+    medians[single] = np.einsum("lc,lck->lk", weights[single], stack.local[single])
+    return medians, weights, iterations
+
+
+def gm(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+    """Geometric median of the robots' local estimates (one point per robot, equal weights).
+
+    The reported weights are the Weiszfeld weights at the solution (proportional to
+    1 / distance to the median), so positions = sum_c W[c] z_c up to the tolerance.
+    """
+    stack = stack_maps(maps, with_particles=False)
+    medians, weights, iterations = local_median(stack, params)
+    return fused_map(stack, weights, iterations, positions=medians)
+
+
+def row_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median of each row of values (L, C) over the entries where mask (L, C) is True."""
+    ordered = np.sort(np.where(mask, values, np.inf), axis=1)
+    n = mask.sum(axis=1)
+    lo = np.take_along_axis(ordered, ((n - 1) // 2)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(ordered, (n // 2)[:, None], axis=1)[:, 0]
+    return 0.5 * (lo + hi)
+
+
+def robust_keep(stack: Stack, centre: np.ndarray, params: FusionParams) -> np.ndarray:
+    """(L, C) bool: the robots within k * s of the centre, s their median distance to it.
+
+    centre : (L, 2) [m]; s is floored at params.scale_floor [m]. At least half of the
+    robots are always kept (their distance is <= s <= k s for k >= 1).
+    """
+    dist = np.linalg.norm(stack.local - centre[:, None, :], axis=2)
+    scale = np.maximum(row_median(dist, stack.seen), params.scale_floor)
+    return stack.seen & (dist <= params.k * scale[:, None])
+
+
+def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+    """Outlier-rejecting average of the local estimates (ours, first version).
+
+    Per landmark: centre = geometric median of the robots' local estimates; scale
+    s = median over the robots of their distance to the centre (floored at
+    params.scale_floor); robots farther than params.k * s are dropped and the rest
+    averaged (W = 1/|kept|). With two robots both are equidistant from the centre,
+    so it is the mean. Why not chi-square gating on the published covariances:
+    FastSLAM's landmark covariances are overconfident (NEES in the hundreds), so a
+    gate on them throws out honest robots; a scale taken from the robots' own
+    disagreement adapts to the actual spread. Later versions may reweight instead of
+    cutting, or blend in the particle spread; ``robust_keep`` is the piece to replace.
+    """
+    stack = stack_maps(maps, with_particles=False)
+    centre, _, iterations = local_median(stack, params)
+    keep = robust_keep(stack, centre, params)
+    return fused_map(stack, keep / keep.sum(axis=1, keepdims=True), iterations)

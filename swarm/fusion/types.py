@@ -1,0 +1,156 @@
+"""Inputs and outputs of map fusion: one robot's landmark particle summary, the fused map.
+
+A ``RobotMap`` is what a robot publishes: for each of its L landmarks the landmark's
+position in every one of its N particles (FastSLAM keeps one EKF per landmark per
+particle), the particle weights, the particle-weighted mean landmark covariance and the
+step at which the robot first observed the landmark (TMP-CSLAM's time stamp). Robots may
+have different N. Units: metres, steps.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RobotMap:
+    """One robot's landmark particle summary, as published on the wire.
+
+    robot : robot name.
+    weights : (N,) particle weights, normalised (sum 1).
+    ids : (L,) int64 landmark ids, sorted, unique.
+    positions : (L, N, 2) per-particle landmark positions [m] (float32 or float64).
+    covariances : (L, 2, 2) particle-weighted mean of the per-particle covariances [m^2].
+    first_seen : (L,) int64 step at which this robot first observed each landmark.
+    """
+
+    robot: str
+    weights: np.ndarray
+    ids: np.ndarray
+    positions: np.ndarray
+    covariances: np.ndarray
+    first_seen: np.ndarray
+
+    def __post_init__(self) -> None:
+        """Coerce ids/first_seen to int64 and check that the shapes agree."""
+        for name in ("ids", "first_seen"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=np.int64))
+        for name in ("weights", "positions", "covariances"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name)))
+        n, ell = self.weights.shape[0], self.ids.shape[0]
+        if self.weights.shape != (n,) or n == 0:
+            raise ValueError(f"{self.robot}: weights must be (N,) with N >= 1")
+        if self.positions.shape != (ell, n, 2):
+            raise ValueError(f"{self.robot}: positions {self.positions.shape} != {(ell, n, 2)}")
+        if self.covariances.shape != (ell, 2, 2) or self.first_seen.shape != (ell,):
+            raise ValueError(f"{self.robot}: covariances/first_seen do not match L={ell}")
+        if ell > 1 and np.any(np.diff(self.ids) <= 0):
+            raise ValueError(f"{self.robot}: ids must be sorted and unique")
+
+    @property
+    def n_particles(self) -> int:
+        """N, the number of particles."""
+        return int(self.weights.shape[0])
+
+
+@dataclass(frozen=True)
+class FusedMap:
+    """The result of one fusion round.
+
+    ids : (L,) union of the robots' landmark ids, sorted.
+    positions : (L, 2) fused landmark estimates [m].
+    robots : (C,) names of the robots taking part, sorted.
+    weights : (L, C) per-landmark robot weights (0 where a robot did not see the
+        landmark; rows sum to 1).
+    iterations : (L,) Weiszfeld iterations used (summed over the reweighting
+        iterations; 0 where no median was needed).
+    """
+
+    ids: np.ndarray
+    positions: np.ndarray
+    robots: tuple[str, ...]
+    weights: np.ndarray
+    iterations: np.ndarray
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """Parameters of the fusion rules (all rules take the same object).
+
+    R : MP/TMP reweighting iterations (paper steps 4-6, "a limited iteration step R";
+        the paper gives no value). The update W <- 1/D(O(W)) settles fast: O moves
+        toward the tighter robot and D, hence W, changes less each time; on clouds
+        like FastSLAM's the robot weights change by < 1e-3 after 3-4 iterations, so 5
+        is converged with a margin at bounded cost. R = 0 means "initial weights
+        only" (MP: 1/|C|, eq. 10; TMP: eqs. 17-19) and computes no median.
+    a : TMP divergence per step [1/step] (eq. 17; the paper gives no value). Its
+        Table 1 shows landmark error growing ~linearly, 0.33 m at step 4 to 7.3 m at
+        step 4344 (steps of 0.025 s); its Table 2 weights span 0.14-0.86, |logit| up
+        to ~1.8, for robots that met ~2400 steps into the run. a = 1e-3 maps a
+        1000-step head start to weights 0.73/0.27 and 2000 steps to 0.88/0.12, the
+        same range.
+    tol : Weiszfeld stopping tolerance [m] (step length); max_iter : its cap.
+    newton : Newton-accelerated Weiszfeld (see ``swarm.fusion.median``): the same
+        median, 3-5 instead of 10-100 iterations, and far closer to the optimum at the
+        same tol when two robots' clouds sit side by side. False = plain Weiszfeld.
+    warm_start : start each reweighting iteration's median from the previous median
+        instead of the weighted mean (same answer within tol, fewer iterations).
+    distance_floor : guard on D [m] (a robot whose particles all sit on O).
+    k : robust rule's cut-off, in units of the robots' median distance to the centre.
+    scale_floor : robust rule's floor on that scale [m] (robots that agree to within
+        a few cm must not be cut for differing by millimetres).
+    """
+
+    R: int = 5
+    a: float = 1e-3
+    tol: float = 1e-4
+    max_iter: int = 100
+    newton: bool = True
+    warm_start: bool = True
+    distance_floor: float = 1e-9
+    k: float = 2.0
+    scale_floor: float = 0.05
+
+    def __post_init__(self) -> None:
+        """Reject meaningless values early."""
+        if self.R < 0 or self.max_iter < 1 or self.tol <= 0 or self.k <= 0:
+            raise ValueError(f"invalid fusion parameters: {self}")
+
+
+def normalised_weights(m: RobotMap) -> np.ndarray:
+    """The particle weights w (N,) of ``m`` as float64, renormalised to sum 1."""
+    w = np.asarray(m.weights, dtype=float)
+    total = w.sum()
+    if not total > 0:
+        raise ValueError(f"{m.robot}: particle weights sum to {total}")
+    return w / total
+
+
+def local_estimates(m: RobotMap) -> np.ndarray:
+    """Local estimates z_c = sum_i w_i z_i (paper eq. 15), (L, 2) [m]."""
+    return normalised_weights(m) @ m.positions.astype(float)  # eq. 15, (N,) @ (L, N, 2)
+
+
+def _deviations(m: RobotMap) -> np.ndarray:
+    """Particle positions relative to the local estimates, (L, N, 2) [m]."""
+    positions = m.positions.astype(float)
+    return positions - (normalised_weights(m) @ positions)[:, None, :]
+
+
+def spread_covariances(m: RobotMap) -> np.ndarray:
+    """Particle-weighted covariance of each landmark's particle cloud, (L, 2, 2) [m^2].
+
+    sum_i w_i (z_i - z_c)(z_i - z_c)^T around the local estimate z_c (eq. 15).
+    """
+    dev = _deviations(m)
+    return (dev.transpose(0, 2, 1) * normalised_weights(m)) @ dev
+
+
+def particle_spread(m: RobotMap) -> np.ndarray:
+    """Weighted RMS distance of each landmark's particles to their mean, (L,) [m].
+
+    sqrt(sum_i w_i |z_i - z_c|^2) = sqrt(trace of ``spread_covariances``).
+    """
+    dev = _deviations(m)
+    return np.sqrt(np.einsum("lnk,lnk->ln", dev, dev) @ normalised_weights(m))
