@@ -10,9 +10,10 @@ import sys
 
 from swarm.cli import experiment, simulate
 from swarm.cli import status
+from swarm.cli import robot, up, world
 from swarm.cli.errors import UsageError
 
-COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status}
+COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status, "world": world, "robot": robot, "up": up}
 
 
 def build_parser() -> argparse.ArgumentParser:

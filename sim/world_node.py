@@ -1,0 +1,182 @@
+"""The world process: steps ``sim.world.World`` and publishes each robot's frames over Zenoh.
+
+Frames go out on a reliable, blocking publisher per robot (never dropped, in order) and
+are kept in memory for the frame-archive queryable. Pace: ``factor`` times realtime, or
+lockstep (``factor`` None: step k+1 only after every live robot's StepDone(k)). Zenoh
+callbacks only enqueue; the main loop steps and the service thread answers queries.
+"""
+from __future__ import annotations
+
+import os
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from protocol import keys
+from protocol.codec import encode
+from protocol.errors import ProtocolError
+from protocol.guard import Admission
+from protocol.messages import GroundTruth, SensorFrame, Status, StepDone
+from protocol.results import TruthLog, truth_log
+from sim.scenario import Scenario
+from sim.world import World
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """factor : None = lockstep, else times realtime. wait_robots_s / step_timeout_s / linger_s [s]."""
+
+    scenario: Scenario
+    seed: int
+    swarm: str
+    factor: float | None = None
+    wait_robots_s: float = 30.0
+    step_timeout_s: float = 60.0
+    linger_s: float = 10.0
+
+
+class WorldNode:
+    """The world on an open ``session``; ``run()`` returns the exit code."""
+
+    def __init__(self, session: zenoh.Session, cfg: WorldConfig) -> None:
+        sc = cfg.scenario
+        self.session, self.cfg, self.world = session, cfg, World(sc, cfg.seed)
+        self.ids = sc.robot_ids()
+        self.archive: dict[str, list[bytes]] = {r: [] for r in self.ids}
+        self.traj = np.zeros((len(self.ids), sc.steps + 1, 3))
+        self.traj[:, 0] = [self.world.poses[r] for r in self.ids]
+        self.alive: set[str] = set()
+        self.acked: dict[str, int] = {r: 0 for r in self.ids}
+        self.events: queue.Queue = queue.Queue()
+        self.queries: queue.Queue = queue.Queue()
+        self.stop = threading.Event()
+        self.done = False
+        self.admission = Admission(cfg.swarm)
+        self.t_start: float | None = None
+
+    def run(self) -> int:
+        """Wait for the robots, step to the end, linger; 1 if the robots never all came."""
+        decl = self._declare()
+        service = threading.Thread(target=self._serve, name="world-service", daemon=True)
+        service.start()
+        try:
+            if not self._wait(lambda: self.alive >= set(self.ids), self.cfg.wait_robots_s):
+                self._log(f"robots alive {sorted(self.alive)} of {self.ids} after {self.cfg.wait_robots_s:g} s")
+                return 1
+            self._run_steps()
+            self.done = True
+            self._wait(lambda: not self.alive, self.cfg.linger_s)
+            return 0
+        finally:
+            self.stop.set()
+            service.join(timeout=5)
+            for d in reversed(decl):
+                d.undeclare()
+
+    def _declare(self) -> list:
+        s, sw, ev, qq = self.session, self.cfg.swarm, self.events, self.queries
+        self.pubs = {r: s.declare_publisher(keys.frames(sw, r), reliability=zenoh.Reliability.RELIABLE,
+                                            congestion_control=zenoh.CongestionControl.BLOCK,
+                                            priority=zenoh.Priority.DATA_HIGH) for r in self.ids}
+        decl = list(self.pubs.values())
+        decl.append(s.liveliness().declare_subscriber(
+            keys.alive_all(sw), lambda x: ev.put(("alive", x.kind, str(x.key_expr))), history=True))
+        decl.append(s.declare_subscriber(keys.step_done_all(sw), lambda x: ev.put(
+            ("done", str(x.key_expr), x.payload.to_bytes()))))
+        for r in self.ids:
+            decl.append(s.declare_queryable(keys.frame_archive(sw, r), lambda x, r=r: qq.put(("archive", r, x))))
+        for name, key in (("truth", keys.truth(sw)), ("status", keys.world_status(sw)), ("log", truth_log(sw))):
+            decl.append(s.declare_queryable(key, lambda x, n=name: qq.put((n, None, x))))
+        decl.append(s.liveliness().declare_token(keys.world_alive(sw)))
+        return decl
+
+    def _run_steps(self) -> None:
+        p, steps = self.cfg.scenario.params, self.cfg.scenario.steps
+        self.t_start = t0 = time.monotonic()
+        while not self.world.done() and not self.stop.is_set():
+            frames = self.world.advance()
+            k = self.world.step
+            self.traj[:, k] = [self.world.poses[r] for r in self.ids]
+            for r in self.ids:
+                payload = encode(SensorFrame.from_frame(frames[r]))
+                self.archive[r].append(payload)
+                self.pubs[r].put(payload)
+            if self.cfg.factor is None:
+                if not self._wait(lambda: all(self.acked[r] >= k for r in self.alive), self.cfg.step_timeout_s):
+                    self._log(f"step {k}: no StepDone from {sorted(r for r in self.alive if self.acked[r] < k)} "
+                              f"after {self.cfg.step_timeout_s:g} s, going on")
+            else:
+                self._wait(lambda: False, t0 + k * p.dt / self.cfg.factor - time.monotonic())
+        self._log(f"published {self.world.step} of {steps} steps in {time.monotonic() - t0:.2f} s")
+
+    def _wait(self, cond, timeout: float) -> bool:
+        """Process events until ``cond()`` or ``timeout`` [s] (or stop); returns cond()."""
+        deadline = time.monotonic() + timeout
+        while not cond():
+            left = deadline - time.monotonic()
+            if left <= 0 or self.stop.is_set():
+                return cond()
+            try:
+                self._event(*self.events.get(timeout=min(left, 0.1)))
+            except queue.Empty:
+                pass
+        return True
+
+    def _event(self, kind, a, b) -> None:
+        if kind == "alive":
+            try:
+                robot = keys.robot_from_key(b, "alive", self.cfg.swarm)
+            except keys.BadName:
+                return
+            if robot in self.acked:
+                (self.alive.add if a == zenoh.SampleKind.PUT else self.alive.discard)(robot)
+            return
+        try:
+            msg = self.admission.admit(a, b, StepDone)
+        except ProtocolError as exc:
+            self._log(f"rejected message on {a[:80]}: {exc}")
+            return
+        if msg.robot in self.acked:
+            self.acked[msg.robot] = max(self.acked[msg.robot], msg.step)
+
+    def _serve(self) -> None:
+        while not self.stop.is_set():
+            try:
+                kind, robot, query = self.queries.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with query:
+                try:
+                    for key, payload in self._answer(kind, robot, query):
+                        query.reply(key, payload)
+                except ProtocolError as exc:
+                    self._log(f"bad {kind} query {str(query.selector)[:80]}: {exc}")
+            del query
+
+    def _answer(self, kind: str, robot: str | None, query) -> list[tuple[str, bytes]]:
+        sw, k = self.cfg.swarm, self.world.step
+        if kind == "archive":
+            lo, hi = keys.parse_archive_parameters(str(query.parameters))
+            frames = self.archive[robot][max(lo, 1) - 1:hi]
+            return [(keys.frame_archive(sw, robot), f) for f in frames]
+        if kind == "truth":
+            msg = GroundTruth(step=k, landmarks=np.asarray(self.world.landmarks, np.float64),
+                              robots=self.ids, poses=self.traj[:, k].copy())
+        elif kind == "log":
+            msg = TruthLog(step=k, done=self.done, robots=self.ids, traj=self.traj[:, :k + 1].copy(),
+                           landmarks=np.asarray(self.world.landmarks, np.float64))
+            return [(truth_log(sw), encode(msg))]
+        else:
+            wall = time.monotonic() - self.t_start if self.t_start else 0.0
+            msg = Status(role="world", id="world", pid=os.getpid(), step=k, peers_alive=sorted(self.alive),
+                         extra={"steps": self.cfg.scenario.steps, "done": self.done, "wall_s": round(wall, 3),
+                                "pace": "lockstep" if self.cfg.factor is None else self.cfg.factor})
+        return [(keys.truth(sw) if kind == "truth" else keys.world_status(sw), encode(msg))]
+
+    def _log(self, text: str) -> None:
+        print(f"cslam world: {text}", file=sys.stderr, flush=True)

@@ -1,0 +1,116 @@
+"""``cslam up``: the whole swarm on loopback (world + one process per robot), then the run's outputs.
+
+Each child listens on its own free tcp/127.0.0.1 port and connects to the world's, with
+multicast scouting off (gossip completes the mesh). ``up`` follows the world's status,
+collects every robot's result and the world's truth over Zenoh, and writes the files
+``cslam simulate`` writes (plus status.json, maps.npz, logs/<name>.log).
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import sys
+import time
+
+from swarm.cli.simulate import DEFAULT_SCENARIO
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    """Register the subcommand."""
+    p = sub.add_parser("up", help="start the world and every robot as processes on loopback, write the outputs")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or JSON file (default paper-square)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--steps", type=int, default=None, help="override the scenario's step count")
+    p.add_argument("--pace", default="lockstep", help="realtime | <factor> | lockstep (default lockstep)")
+    p.add_argument("--swarm", default=None, help="swarm name (default up<pid>)")
+    p.add_argument("--out", default="out/up", help="output directory (default out/up)")
+    p.add_argument("--fusion", default="mp,tmp", help="comma-separated fusion methods or 'none' (default mp,tmp)")
+    p.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds (default: scenario's)")
+    p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds (default none)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="force the progress bar on/off")
+    p.set_defaults(run=run)
+    return p
+
+
+def _argv(args, sc_steps: int | None, swarm: str) -> list[str]:
+    out = ["--scenario", args.scenario, "--seed", str(args.seed), "--swarm", swarm, "--pace", args.pace,
+           "--no-multicast-scouting"]
+    return out + (["--steps", str(sc_steps)] if sc_steps is not None else [])
+
+
+def run(args) -> int:
+    """Start the children, follow the run, collect, write; 1 if a child died or time ran out."""
+    from protocol.transport import free_tcp_port, loopback_endpoint
+    from swarm.cli.simulate import parse_methods
+    from swarm.node.config import load_scenario, parse_pace
+    from swarm.node.launch import spawn, stop_all
+    from swarm.report.files import prepare_dir
+
+    sc = load_scenario(args.scenario, args.steps, args.fuse_every)
+    parse_pace(args.pace)
+    methods = parse_methods(args.fusion, len(sc.robots) < 2)
+    out = prepare_dir(args.out)
+    swarm = args.swarm or f"up{os.getpid()}"
+    common = _argv(args, args.steps, swarm)
+    world_ep = loopback_endpoint(free_tcp_port())
+    children = [spawn("world", ["world", *common, "-l", world_ep, "--linger", "60"], out / "logs")]
+    for rid in sc.robot_ids():
+        argv = ["robot", "--id", rid, *common, "-l", loopback_endpoint(free_tcp_port()), "-e", world_ep,
+                "--fusion", ",".join(methods) or "none"]
+        if args.fuse_every is not None:
+            argv += ["--fuse-every", str(args.fuse_every)]
+        children.append(spawn(rid, argv, out / "logs"))
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        return _follow(args, sc, methods, swarm, world_ep, children, out)
+    finally:
+        stop_all(children)
+
+
+def _raise_interrupt(*_):
+    raise KeyboardInterrupt
+
+
+def _follow(args, sc, methods, swarm, world_ep, children, out) -> int:
+    from protocol.transport import TransportError
+    from swarm.cli.progress import progress_bar
+    from swarm.node.upwatch import Watcher
+
+    t0 = time.perf_counter()
+    deadline = None if args.timeout is None else time.monotonic() + args.timeout
+    with contextlib.ExitStack() as stack:
+        watch = Watcher(stack, swarm, world_ep, children, sc)
+        update = stack.enter_context(progress_bar(sc.steps, f"{sc.name} seed {args.seed} (swarm)", args.progress))
+        if not watch.until_done(update, deadline):
+            return 1
+        try:
+            res, statuses = watch.collect(args.seed, methods)
+        except TransportError as exc:
+            print(f"cslam up: {exc}", file=sys.stderr)
+            return 1
+    wall = time.perf_counter() - t0
+    _write(res, statuses, wall, out, not args.no_plots)
+    print(f"cslam up: {sc.steps} steps with {len(sc.robots)} robots in {wall:.1f} s; outputs in {out}/",
+          file=sys.stderr)
+    return 0
+
+
+def _write(res, statuses: dict, wall: float, out, plots: bool) -> None:
+    import numpy as np
+
+    from swarm.report.files import write_json
+    from swarm.report.summary import build_metrics
+    from swarm.report.write import write_outputs
+
+    write_outputs(res, build_metrics(res, wall), out, plots=plots)
+    write_json(out / "status.json", statuses)
+    arrays = {}
+    for rid, m in res.final_local.items():
+        arrays[f"local_{rid}_ids"], arrays[f"local_{rid}_xy"] = m.ids, m.xy
+    for method, per in res.final_fused.items():
+        for rid, f in per.items():
+            arrays[f"fused_{method}_{rid}_ids"], arrays[f"fused_{method}_{rid}_xy"] = f.ids, f.positions
+    np.savez(out / "maps.npz", **arrays)

@@ -1,0 +1,6 @@
+"""The swarm service's robot node: thin Zenoh plumbing around the pure core (DESIGN.md s. 2).
+
+``config`` (scenario/flags -> NodeConfig), ``state`` (frame sequencing, peer maps; pure),
+``record`` (what the end-of-run collection needs), ``fusion`` (the fusion thread),
+``robot`` (sessions, subscribers, threads), ``launch`` / ``collect`` (``cslam up``).
+"""

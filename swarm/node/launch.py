@@ -1,0 +1,65 @@
+"""Child processes of ``cslam up``: start with logs, watch, stop cleanly (SIGTERM, wait, kill)."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass
+class Child:
+    """One ``cslam`` subprocess; its stdout and stderr go to ``log``."""
+
+    name: str
+    proc: subprocess.Popen
+    log: Path
+
+    def exited(self) -> int | None:
+        """Exit code if it has exited, else None."""
+        return self.proc.poll()
+
+    def tail(self, lines: int = 15) -> str:
+        """The last ``lines`` lines of its log."""
+        try:
+            text = self.log.read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+
+def spawn(name: str, argv: list[str], log_dir: Path) -> Child:
+    """Start ``python -m swarm.cli.main *argv`` in its own process group, output to log_dir/name.log."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    log = log_dir / f"{name}.log"
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "swarm.cli.main", *argv], stdin=subprocess.DEVNULL,
+                                stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    return Child(name, proc, log)
+
+
+def stop_all(children: list[Child], timeout: float = 5.0) -> None:
+    """SIGTERM every live child, wait up to ``timeout`` [s] in all, then SIGKILL its group."""
+    for c in children:
+        if c.exited() is None:
+            _signal(c, signal.SIGTERM)
+    deadline = time.monotonic() + timeout
+    for c in children:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            _signal(c, signal.SIGKILL, group=True)
+            c.proc.wait(timeout=5)
+
+
+def _signal(c: Child, sig: int, group: bool = False) -> None:
+    try:
+        if group:
+            os.killpg(c.proc.pid, sig)
+        else:
+            c.proc.send_signal(sig)
+    except (ProcessLookupError, PermissionError):
+        pass

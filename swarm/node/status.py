@@ -1,0 +1,57 @@
+"""Traffic/rejection counters of a node and the robot ``Status`` built from them."""
+from __future__ import annotations
+
+import os
+import sys
+import threading
+
+from protocol.errors import REASONS, ProtocolError
+
+
+class Counters:
+    """Bytes/messages in and out, and rejected messages by reason (thread-safe)."""
+
+    def __init__(self, who: str) -> None:
+        self.who = who
+        self.bytes_in = self.bytes_out = self.msgs_in = self.msgs_out = 0
+        self.rejected = {r: 0 for r in REASONS}
+        self._lock = threading.Lock()
+
+    def inbound(self, n: int) -> None:
+        with self._lock:
+            self.bytes_in += n
+            self.msgs_in += 1
+
+    def outbound(self, n: int) -> None:
+        with self._lock:
+            self.bytes_out += n
+            self.msgs_out += 1
+
+    def reject(self, key: str, exc: ProtocolError) -> None:
+        """Count a rejected message and log one line on stderr."""
+        with self._lock:
+            self.rejected[exc.reason] += 1
+        print(f"{self.who}: rejected message on {key[:80]}: {exc}", file=sys.stderr, flush=True)
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            return {"bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "msgs_in": self.msgs_in,
+                    "msgs_out": self.msgs_out, "rejected": dict(self.rejected)}
+
+
+def robot_status(node, now: float):
+    """The robot's ``Status`` (see ``protocol.messages.Status``) from a RobotNode's state."""
+    from protocol.messages import Status
+
+    cfg, rec, fw = node.cfg, node.recorder, node.fusion
+    newest = node.sequencer.newest
+    peers = node.peers.peers()
+    ages = {p: round(a, 3) for p in peers if (a := node.admission.age(p, now)) is not None}
+    lag = max(0, newest - rec.step) * cfg.scenario.params.dt
+    return Status(role="robot", id=cfg.robot, pid=os.getpid(), step=rec.step, lag_s=lag,
+                  landmarks_local=int(node.filter.state.seen.sum()), landmarks_fused=fw.landmarks,
+                  neff=float(node.filter.neff()), peers_alive=peers, peer_map_age_s=ages,
+                  fusion_round_ms=fw.last_round_ms, **node.counters.snapshot(),
+                  extra={"done": node.is_done(), "world_step": newest, "steps": cfg.steps,
+                         "fusion_rounds": fw.rounds, "fusion_waits_timed_out": fw.waits_timed_out,
+                         "archive_queries": node.archive_queries})

@@ -1,0 +1,76 @@
+"""RobotResult / TruthLog: codec round trip, Recorder -> message -> unpack_result, rejects."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from protocol.codec import decode, encode
+from protocol.errors import ProtocolError
+from protocol.results import RobotResult, TruthLog, result, result_all, truth_log
+from swarm.filter import LocalMap
+from swarm.fusion.types import FusedMap
+from swarm.node.record import Recorder, unpack_result
+
+
+def _recorder(rng) -> Recorder:
+    rec = Recorder("r1", 80, np.zeros(3), ("mp", "tmp"))
+    for k in range(1, 81):
+        rec.pose(k, rng.normal(size=3))
+        if k % 40 == 0:
+            n = k // 20
+            ids = np.arange(n, dtype=np.int64)
+            rec.local_map(k, LocalMap(ids, rng.normal(size=(n, 2)), np.tile(np.eye(2), (n, 1, 1)),
+                                      np.full(n, 4, np.int64)))
+            for m in rec.methods:
+                rec.fused_map(k, m, FusedMap(ids, rng.normal(size=(n, 2)), ("r1", "r2"),
+                                             np.full((n, 2), 0.5), np.arange(n)))
+    rec.filter_done = True
+    rec.fusion_finished(80)
+    return rec
+
+
+def test_robot_result_round_trip_and_unpack():
+    rng = np.random.default_rng(5)
+    rec = _recorder(rng)
+    assert rec.done(True)
+    msg = rec.message(True)
+    back = decode(encode(msg), RobotResult)
+    assert back == msg
+    parts = unpack_result(back)
+    assert parts["steps"] == [40, 80]
+    for (ids, xy), (want_ids, want_xy) in zip(parts["local"], rec.local):
+        assert np.array_equal(ids, want_ids) and np.array_equal(xy, want_xy)
+    for m in rec.methods:
+        for k in (40, 80):
+            ids, xy = parts["fused"][m][k]
+            assert np.array_equal(ids, rec.fused[m][k].ids) and np.array_equal(xy, rec.fused[m][k].positions)
+        f = parts["final_fused"][m]
+        assert f.robots == ("r1", "r2") and np.array_equal(f.positions, rec.fused[m][80].positions)
+    assert np.array_equal(parts["final_local"].xy, rec.final_local.xy)
+    assert np.array_equal(back.traj_est, rec.traj)
+
+
+def test_empty_recorder_message_round_trips():
+    rec = Recorder("r2", 10, np.zeros(3), ())
+    msg = rec.message(False)
+    assert decode(encode(msg), RobotResult) == msg
+    assert unpack_result(msg)["final_fused"] == {}
+
+
+def test_truth_log_round_trip_and_keys():
+    msg = TruthLog(step=3, done=True, robots=["r1", "r2"], traj=np.zeros((2, 4, 3)),
+                   landmarks=np.ones((5, 2)))
+    assert decode(encode(msg)) == msg
+    assert result("s", "r1") == "cslam/s/result/r1" and result_all("s") == "cslam/s/result/*"
+    assert truth_log("s") == "cslam/s/truthlog"
+
+
+def test_inconsistent_counts_rejected():
+    msg = _recorder(np.random.default_rng(1)).message(True)
+    data = msg.model_dump()
+    data["local_counts"] = np.array([1, 1], np.int64)
+    with pytest.raises(ProtocolError) as err:
+        RobotResult(**data)
+    assert err.value.reason == "schema"
+    with pytest.raises(ProtocolError):
+        TruthLog(step=0, done=False, robots=["r1"], traj=np.zeros((2, 1, 3)), landmarks=np.zeros((0, 2)))
