@@ -33,9 +33,11 @@ def landmark_errors(ids: np.ndarray, xy: np.ndarray, truth: np.ndarray) -> np.nd
 
 
 def pose_rmse(est: np.ndarray, true: np.ndarray) -> float:
-    """RMSE [m] of the position part of trajectories est, true (T, 3)."""
+    """RMSE [m] of the position part of trajectories est, true (T, 3); rows with NaN truth are skipped."""
     d = est[:, :2] - true[:, :2]
-    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+    e2 = np.sum(d * d, axis=1)
+    e2 = e2[np.isfinite(e2)]
+    return float(np.sqrt(np.mean(e2))) if e2.size else float("nan")
 
 
 def nees(ids: np.ndarray, xy: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:

@@ -43,6 +43,12 @@ class RunResult:
     first_fused_step: dict[str, int] = field(default_factory=dict)
     association: dict | None = None
     duplicates_dropped: int = 0
+    traj_times: dict[str, np.ndarray] | None = None  # per-robot times (datasets); else ``times``
+    extra: dict = field(default_factory=dict)  # source-specific facts copied into metrics.json
+
+    def robot_times(self, rid: str) -> np.ndarray:
+        """Times (T,) [s] of robot ``rid``'s trajectory rows."""
+        return self.traj_times[rid] if self.traj_times is not None else self.times
 
 
 def _rendezvous(filters: dict[str, FastSLAM2]) -> bool:

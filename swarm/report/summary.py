@@ -105,4 +105,5 @@ def build_metrics(res: RunResult, wall_s: float) -> dict:
         out["honest_robots"] = sorted(next(iter(res.fused_curves.values())).keys())
     if res.association is not None:
         out["association"] = res.association
+    out.update(res.extra)
     return out

@@ -15,7 +15,7 @@ def write_outputs(res: RunResult, metrics: dict, out: Path, plots: bool = True) 
     for rid in res.scenario.robot_ids():
         for kind, traj in (("est", res.traj_est[rid]), ("gt", res.traj_true[rid])):
             path = out / f"traj_{rid}_{kind}.tum"
-            write_tum(path, res.times, traj)
+            write_tum(path, res.robot_times(rid), traj)
             written.append(path)
         m = res.final_local[rid]
         path = out / f"map_{rid}.csv"
