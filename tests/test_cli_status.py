@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -33,7 +34,9 @@ from protocol.transport import ZenohOptions, loopback_endpoint, open_session
 swarm, role, name, own = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 seeds = [int(p) for p in sys.argv[5].split(",") if p]
 peers = [p for p in sys.argv[6].split(",") if p]
-garbage = len(sys.argv) > 7 and sys.argv[7] == "garbage"
+flags = sys.argv[7:]
+garbage = "garbage" in flags
+mcast = [f.split("=", 1)[1] for f in flags if f.startswith("mcast=")]
 if role == "world":
     key, token = keys.world_status(swarm), keys.world_alive(swarm)
     st = Status(role="world", id=name, pid=os.getpid(), step=120, lag_s=0.0)
@@ -43,7 +46,8 @@ else:
                 landmarks_local=12, landmarks_fused=20, neff=42.5, peers_alive=peers,
                 peer_map_age_s={p: 1.5 for p in peers}, rejected={"stale": 3})
 payload = b"\xc1not msgpack" if garbage else encode(st)
-opts = ZenohOptions(listen=(loopback_endpoint(own),), multicast_scouting=False,
+opts = ZenohOptions(listen=(loopback_endpoint(own),), multicast_scouting=bool(mcast),
+                    multicast_interface="lo", multicast_address=(mcast or ["224.0.0.224:7446"])[0],
                     connect=tuple(loopback_endpoint(s) for s in seeds))
 queries = queue.Queue()
 with open_session(opts) as session, session.liveliness().declare_token(token), \
@@ -57,6 +61,9 @@ with open_session(opts) as session, session.liveliness().declare_token(token), \
 """
 
 
+_NODE_PROCS: dict[str, list[subprocess.Popen]] = {}  # swarm -> its running fake nodes
+
+
 def _env() -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("RUST_LOG", None)
@@ -67,7 +74,7 @@ def _env() -> dict:
 def _nodes(specs: list[tuple]):
     """Start fake nodes (role, name, port, seeds, peers[, "garbage"]); kill them all after."""
     swarm = "t" + uuid.uuid4().hex[:12]
-    procs: list[subprocess.Popen] = []
+    procs = _NODE_PROCS.setdefault(swarm, [])
     try:
         for role, name, port, seeds, peers, *flag in specs:
             argv = [sys.executable, "-c", FAKE_NODE, swarm, role, name, str(port),
@@ -85,6 +92,7 @@ def _nodes(specs: list[tuple]):
             p.wait(timeout=10)
             p.stdout.close()
             p.stderr.close()
+        _NODE_PROCS.pop(swarm, None)
 
 
 def _status(*args: str, timeout: float = 30) -> tuple[subprocess.CompletedProcess, float]:
@@ -233,3 +241,41 @@ def test_bad_swarm_name_is_usage_error():
     proc, _ = _status("--swarm", "no/slash", "--no-multicast-scouting")
     assert proc.returncode == 2
     assert "invalid swarm" in proc.stderr
+
+
+def test_frozen_robot_does_not_stall_the_command():
+    """A SIGSTOPped robot listed first: its endpoint times out, the next one answers."""
+    p1, p2 = free_tcp_port(), free_tcp_port()
+    with _nodes([("robot", "r1", p1, [], ["r2"]), ("robot", "r2", p2, [p1], ["r1"])]) as swarm:
+        _until_meshed(p1, swarm, {"r1", "r2"})
+        frozen = _NODE_PROCS[swarm][-1]
+        os.kill(frozen.pid, signal.SIGSTOP)
+        try:
+            proc, wall = _status("--json", "--swarm", swarm, "--connect", loopback_endpoint(p2),
+                                 "--connect", loopback_endpoint(p1), "--no-multicast-scouting")
+        finally:
+            os.kill(frozen.pid, signal.SIGCONT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    by = {r["id"]: r for r in json.loads(proc.stdout)["robots"]}
+    assert by["r1"]["alive"] is True
+    assert by["r2"]["alive"] is False and by["r2"]["answered"] is False
+    assert by["r2"]["remembered_by"] == ["r1"]
+    assert loopback_endpoint(p2) in proc.stderr  # the frozen endpoint was given up on
+    print(f"\nwith a frozen robot first: {wall:.2f} s")
+    assert wall < 5.0
+
+
+def test_peer_mode_with_multicast_scouting():
+    """No endpoints: a peer session finds the robots by multicast on lo."""
+    mcast = f"mcast=224.0.0.224:{free_tcp_port()}"
+    p1, p2 = free_tcp_port(), free_tcp_port()
+    with _nodes([("robot", "r1", p1, [], ["r2"], mcast),
+                 ("robot", "r2", p2, [], ["r1"], mcast)]) as swarm:
+        _until_meshed(p1, swarm, {"r1", "r2"})
+        proc, wall = _status("--json", "--swarm", swarm, "--multicast-interface", "lo",
+                             "--multicast-address", mcast.split("=", 1)[1])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    by = {r["id"]: r for r in json.loads(proc.stdout)["robots"]}
+    assert by["r1"]["alive"] is True and by["r2"]["alive"] is True
+    print(f"\npeer mode via multicast: {wall:.2f} s")
+    assert wall < 5.0

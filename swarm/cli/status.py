@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+DEFAULT_SWARM = "cslam"  # the default of `cslam world` / `cslam robot` (swarm.node.config)
 DEFAULT_TIMEOUT_S = 2.0
 OPEN_TIMEOUT_MS = 500  # per endpoint, client mode
 _RETRY_PAUSE_S = 0.05  # before re-sending a query that ended without every alive node
@@ -39,7 +40,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     from protocol.transport import add_zenoh_args
 
     p = sub.add_parser("status", help="query a running swarm: every robot's and the world's status")
-    p.add_argument("--swarm", default="default", help="swarm name (default: default)")
+    p.add_argument("--swarm", default=DEFAULT_SWARM,
+                   help=f"swarm name (key prefix; default {DEFAULT_SWARM}, as cslam world/robot)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S,
                    help=f"seconds to wait for replies (default {DEFAULT_TIMEOUT_S:g})")
@@ -281,30 +283,36 @@ def print_table(doc: dict, swarm: str, took_s: float) -> None:
     from rich.table import Table
 
     console = Console()
+    if not console.is_terminal:  # piped: rich would squeeze the table into 80 columns
+        console = Console(width=max(console.width, 160))
     w = doc["world"]
     if w is None:
         console.print(f"swarm {swarm}: world not answering")
     else:
         console.print(f"swarm {swarm}: world {w['id']} step {w['step']} pid {w['pid']}"
                       f"{'' if w['alive'] else ' (not alive)'}")
-    table = Table(title=f"{len(doc['robots'])} robots ({took_s * 1000:.0f} ms)")
+    answered = sum(1 for r in doc["robots"] if r["answered"])
+    table = Table(title=f"{len(doc['robots'])} robots, {answered} answering ({took_s * 1000:.0f} ms)")
     table.add_column("robot", no_wrap=True)
     table.add_column("alive", no_wrap=True)
     for name in ("step", "lag s", "lm local", "lm fused", "neff"):
         table.add_column(name, justify="right")
-    table.add_column("peers (map age s)")
+    table.add_column("peers:map age")
     table.add_column("rejected")
     table.add_column("pid", justify="right")
     for r in doc["robots"]:
         ages = r["peer_map_age_s"]
-        peers = ", ".join(f"{p} ({ages[p]:.1f})" if p in ages else p
-                          for p in sorted(set(r["peers_alive"]) | set(ages)))
-        rejected = ", ".join(f"{k}={v}" for k, v in r["rejected"].items())
+        peers = " ".join(f"{p}:{ages[p]:.1f}s" if p in ages else p
+                         for p in sorted(set(r["peers_alive"]) | set(ages)))
+        rejected = ", ".join(f"{k}={v}" for k, v in r["rejected"].items() if v)
         alive = "yes" if r["alive"] else ("[red]no[/red]" if r["answered"] else "[red]silent[/red]")
         table.add_row(r["id"], alive, _fmt(r["step"]), _fmt(r["lag_s"], ".2f"),
                       _fmt(r["landmarks_local"]), _fmt(r["landmarks_fused"]), _fmt(r["neff"], ".1f"),
                       peers or "-", rejected or "-", _fmt(r["pid"]))
-    console.print(table)
+    if doc["robots"]:
+        console.print(table)
+    else:
+        console.print("no robot answered")
 
 
 # ---------------------------------------------------------------- command
