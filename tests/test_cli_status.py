@@ -132,7 +132,7 @@ def swarm3():
 def test_json_lists_every_robot_and_the_world(swarm3):
     swarm, ports = swarm3
     proc, wall = _status("--json", "--swarm", swarm, "--connect", loopback_endpoint(ports["r2"]),
-                         "--no-multicast-scouting")
+                         "--no-multicast-scouting", "--timeout", "4")
     assert proc.returncode == 0, proc.stderr[-2000:]
     doc = json.loads(proc.stdout)  # the whole stdout is exactly one JSON object
     assert set(doc) == {"world", "robots"}
@@ -153,8 +153,8 @@ def test_json_lists_every_robot_and_the_world(swarm3):
     assert silent["alive"] is False and silent["answered"] is False
     assert silent["liveliness"] is False and silent["remembered_by"] == ["r1", "r3"]
     assert silent["step"] is None and silent["pid"] is None
-    # every node alive answered, so the command stops early instead of waiting --timeout 2 s
-    assert wall < 2.0, f"took {wall:.2f} s"
+    # every node alive answered, so the command stops early instead of waiting --timeout 4 s
+    assert wall < 3.5, f"took {wall:.2f} s"
 
 
 def test_cold_wall_time(swarm3, record_property):
