@@ -1,0 +1,158 @@
+"""Shared machinery of the wire models: the ``Message`` base and ``ArraySpec`` numpy fields.
+
+Validation errors are raised inside pydantic as ``PydanticCustomError(<reason>)`` and
+converted once, here, into :class:`protocol.errors.ProtocolError` with that reason
+(pydantic's own type/missing/extra errors become ``"schema"``, non-finite floats
+``"non_finite"``).
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError, core_schema
+
+from protocol.errors import NON_FINITE, REASONS, SCHEMA, SHAPE, VERSION, ProtocolError
+
+PROTOCOL_VERSION = 1
+
+
+def fail(reason: str, detail: str) -> None:
+    """Raise a pydantic custom error of type ``reason`` (inside validators only)."""
+    raise PydanticCustomError(reason, detail)
+
+
+def error_from_validation(exc: ValidationError) -> ProtocolError:
+    """Map a pydantic ``ValidationError`` to a ``ProtocolError``; the first error decides."""
+    errs = exc.errors(include_url=False, include_input=False, include_context=False)
+    first = errs[0] if errs else {"type": "", "loc": (), "msg": str(exc)}
+    kind = first["type"]
+    reason = kind if kind in REASONS else NON_FINITE if kind == "finite_number" else SCHEMA
+    loc = ".".join(str(p) for p in first["loc"])
+    return ProtocolError(reason, f"{exc.title}.{loc}: {first['msg']}" if loc else first["msg"])
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """Read-only C-contiguous array nobody else can write through (copies unless already so).
+
+    Kept as is: read-only arrays owning their data (e.g. another message's field) or viewing
+    an immutable ``bytes`` (decoded payloads). Anything else is copied.
+    """
+    owner_ok = a.base is None or isinstance(a.base, bytes)
+    if not a.flags.writeable and owner_ok and a.flags.c_contiguous:
+        return a
+    out = np.array(a, order="C", copy=True)
+    out.flags.writeable = False
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
+                and a.shape == b.shape and a.tobytes() == b.tobytes())
+    return type(a) is type(b) and a == b
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """Annotation metadata of a numpy field: exact dtype name and dims.
+
+    dims : one entry per axis, an ``int`` (fixed size) or a ``str`` symbol (e.g. "N", "L")
+        whose size must agree across all fields of a message.
+    nullable : the field may be ``None``.
+    """
+
+    dtype: str
+    dims: tuple[str | int, ...]
+    nullable: bool = False
+
+    def check(self, a: np.ndarray) -> np.ndarray:
+        """Validate dtype/ndim/fixed dims/finiteness of ``a``; return a read-only copy."""
+        if a.dtype != np.dtype(self.dtype):
+            fail(SHAPE, f"dtype {a.dtype} != {self.dtype}")
+        if a.ndim != len(self.dims):
+            fail(SHAPE, f"ndim {a.ndim} != {len(self.dims)}")
+        for axis, (want, got) in enumerate(zip(self.dims, a.shape)):
+            if isinstance(want, int) and want != got:
+                fail(SHAPE, f"axis {axis} has size {got}, expected {want}")
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            fail(NON_FINITE, "array contains NaN or inf")
+        return _readonly(a)
+
+    def __get_pydantic_core_schema__(self, source: Any, handler: Any) -> core_schema.CoreSchema:
+        """Pydantic hook: an ``isinstance(np.ndarray)`` check followed by :meth:`check`."""
+        schema = core_schema.no_info_after_validator_function(
+            self.check, core_schema.is_instance_schema(np.ndarray))
+        return core_schema.nullable_schema(schema) if self.nullable else schema
+
+
+@functools.cache
+def array_specs(cls: type[BaseModel]) -> dict[str, ArraySpec]:
+    """The ``{field name: ArraySpec}`` of a message class, in declaration order."""
+    return {name: meta for name, info in cls.model_fields.items()
+            for meta in info.metadata if isinstance(meta, ArraySpec)}
+
+
+class Message(BaseModel):
+    """Base of every wire message: frozen, strict, no extra fields, finite floats.
+
+    Subclasses declare ``kind: Literal[...]`` and may override ``_bound`` (sizes of dim
+    symbols fixed by non-array fields) and ``_check`` (cross-field invariants, raised via
+    :func:`fail`). Invalid input raises ``ProtocolError``. Equality compares arrays
+    bit-exactly; messages with arrays are not hashable.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True, allow_inf_nan=False)
+
+    v: int = PROTOCOL_VERSION
+
+    def __init__(self, **data: Any) -> None:
+        try:
+            super().__init__(**data)
+        except ValidationError as exc:
+            raise error_from_validation(exc) from None
+
+    @classmethod
+    def parse(cls, data: dict[str, Any]):
+        """Validate a field dict (e.g. decoded from the wire); raise ProtocolError on failure."""
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise error_from_validation(exc) from None
+
+    @field_validator("v")
+    @classmethod
+    def _version(cls, v: int) -> int:
+        if v != PROTOCOL_VERSION:
+            fail(VERSION, f"unknown protocol version {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        bound = dict(self._bound())
+        for name, spec in array_specs(type(self)).items():
+            arr = getattr(self, name)
+            for sym, size in zip(spec.dims, () if arr is None else arr.shape):
+                if isinstance(sym, str) and bound.setdefault(sym, size) != size:
+                    fail(SHAPE, f"{name}: size of {sym} is {size}, elsewhere {bound[sym]}")
+        self._check()
+        return self
+
+    def replace(self, **changes: Any):
+        """Validated copy with ``changes`` applied (``model_copy(update=)`` does not validate)."""
+        return type(self)(**{**{k: getattr(self, k) for k in type(self).model_fields}, **changes})
+
+    def __eq__(self, other: object) -> bool:
+        """Same type and equal fields; arrays compare dtype, shape and bytes (bit-exact)."""
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_same(getattr(self, k), getattr(other, k)) for k in type(self).model_fields)
+
+    def _bound(self) -> dict[str, int]:
+        return {}
+
+    def _check(self) -> None:
+        return None

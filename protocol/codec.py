@@ -1,0 +1,179 @@
+"""msgpack codec of the wire messages; ``decode`` is the hardened receive boundary.
+
+Layout: one msgpack map per message, ``{field: value}`` in declaration order (``v`` and
+``kind`` first). A numpy field is a map ``{"dtype": str, "shape": [int, ...], "data":
+bin}`` with dtype from :data:`ALLOWED_DTYPES` and data little-endian, C order.
+
+``decode`` raises only :class:`protocol.errors.ProtocolError`. Order of checks:
+payload size (before unpacking) -> msgpack with bounded lengths and no ext types
+("malformed") -> top-level map -> version ``v`` ("version") -> ``kind`` ("schema") ->
+array headers: dtype/shape/limits ("schema"/"shape"/"too_large", before any array is
+built) -> model validation. Decoded arrays are read-only and never alias the input.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import msgpack
+import numpy as np
+
+from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, array_specs
+from protocol.errors import MALFORMED, SCHEMA, SHAPE, TOO_LARGE, VERSION, ProtocolError
+from protocol.messages import MESSAGE_TYPES
+
+__all__ = ["ALLOWED_DTYPES", "Limits", "DEFAULT_LIMITS", "encode", "decode"]
+
+ALLOWED_DTYPES = ("float32", "float64", "int32", "int64", "bool", "uint8")
+_ENVELOPE = frozenset(("dtype", "shape", "data"))
+_MAX_NDIM = 8
+_DIM_LIMIT = {"N": "max_particles", "L": "max_landmarks", "K": "max_landmarks",
+              "M": "max_landmarks"}
+
+M = TypeVar("M", bound=Message)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Receive-side size limits.
+
+    max_bytes : payload size [bytes], checked before unpacking.
+    max_particles : particle count N of a MapSummary.
+    max_landmarks : landmark/observation counts L, K, M.
+    max_array_elems : elements of any single array (and size of any axis).
+    """
+
+    max_bytes: int = 8 * 1024 * 1024
+    max_particles: int = 10_000
+    max_landmarks: int = 10_000
+    max_array_elems: int = 1 << 22
+
+
+DEFAULT_LIMITS = Limits()
+
+
+def encode(msg: Message, limits: Limits | None = None) -> bytes:
+    """Serialise a message to msgpack bytes.
+
+    limits : if given, raise ``ProtocolError("too_large")`` when the payload exceeds
+        ``limits.max_bytes`` (so a sender notices what receivers would reject).
+    Raises TypeError if ``msg`` is not a protocol message.
+    """
+    if not isinstance(msg, Message):
+        raise TypeError(f"not a protocol message: {type(msg).__name__}")
+    fields = {name: _pack(getattr(msg, name)) for name in type(msg).model_fields}
+    data = msgpack.packb(fields, use_bin_type=True)
+    if limits is not None and len(data) > limits.max_bytes:
+        raise ProtocolError(TOO_LARGE, f"{len(data)} bytes > {limits.max_bytes}")
+    return data
+
+
+def _pack(value: Any) -> Any:
+    if not isinstance(value, np.ndarray):
+        return value
+    le = value.dtype.newbyteorder("<")
+    return {"dtype": value.dtype.name, "shape": list(value.shape),
+            "data": np.ascontiguousarray(value, dtype=le).tobytes()}
+
+
+def decode(data: bytes, expected: type[M] | None = None, limits: Limits = DEFAULT_LIMITS) -> M:
+    """Decode and validate one payload.
+
+    data : the raw payload (bytes, bytearray or memoryview).
+    expected : if given, the message must be of this class (else "schema").
+    limits : size limits, see :class:`Limits`.
+    Returns the validated, frozen message. Raises ``ProtocolError`` and nothing else.
+    """
+    try:
+        return _decode(data, expected, limits)
+    except ProtocolError:
+        raise
+    except Exception as exc:  # boundary: whatever slipped through is a malformed payload
+        raise ProtocolError(MALFORMED, f"{type(exc).__name__}: {exc}") from None
+
+
+def _decode(data: Any, expected: type[M] | None, limits: Limits) -> M:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ProtocolError(MALFORMED, f"payload is {type(data).__name__}, not bytes")
+    size = memoryview(data).nbytes
+    if size > limits.max_bytes:
+        raise ProtocolError(TOO_LARGE, f"{size} bytes > {limits.max_bytes}")
+    top = _unpack(data, size)
+    cls = _message_class(top, expected)
+    fields = dict(top)
+    for name, spec in array_specs(cls).items():
+        if isinstance(fields.get(name), dict):
+            fields[name] = _array(name, fields[name], spec, limits)
+    return cls.parse(fields)
+
+
+def _refuse_ext(code: int, data: bytes) -> Any:
+    raise ProtocolError(MALFORMED, f"msgpack ext type {code} not allowed")
+
+
+def _unpack(data: Any, size: int) -> dict:
+    """msgpack-decode with every length bounded by the payload size; no ext types."""
+    try:
+        top = msgpack.unpackb(
+            data, raw=False, use_list=True, strict_map_key=True, ext_hook=_refuse_ext,
+            max_str_len=size, max_bin_len=size, max_array_len=size, max_map_len=size,
+            max_ext_len=0)
+    except ProtocolError:
+        raise
+    except Exception as exc:
+        raise ProtocolError(MALFORMED, f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(top, dict):
+        raise ProtocolError(MALFORMED, f"top level is {type(top).__name__}, not a map")
+    if not all(isinstance(k, str) for k in top):
+        raise ProtocolError(SCHEMA, "field names must be strings")
+    return top
+
+
+def _message_class(top: dict, expected: type[Message] | None) -> type[Message]:
+    """Check ``v`` then ``kind``; return the model class to validate with."""
+    v = top.get("v")
+    if type(v) is not int or v != PROTOCOL_VERSION:
+        raise ProtocolError(VERSION, f"unsupported version {v!r:.20}")
+    kind = top.get("kind")
+    cls = MESSAGE_TYPES.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise ProtocolError(SCHEMA, f"unknown kind {kind!r:.40}")
+    if expected is not None and cls is not expected:
+        raise ProtocolError(SCHEMA, f"got {kind}, expected {expected.__name__}")
+    return cls
+
+
+def _array(name: str, env: dict, spec: ArraySpec, limits: Limits) -> np.ndarray:
+    """Build a read-only array from an envelope after checking header and limits."""
+    if set(env) != _ENVELOPE:
+        raise ProtocolError(SCHEMA, f"{name}: array map needs keys dtype, shape, data")
+    dtype, shape, data = env["dtype"], env["shape"], env["data"]
+    if not isinstance(dtype, str) or not isinstance(data, bytes) or not _int_list(shape):
+        raise ProtocolError(SCHEMA, f"{name}: bad array header types")
+    if dtype not in ALLOWED_DTYPES:
+        raise ProtocolError(SHAPE, f"{name}: dtype {dtype!r:.20} not allowed")
+    if len(shape) > _MAX_NDIM or any(d < 0 for d in shape):
+        raise ProtocolError(SHAPE, f"{name}: bad shape")
+    _check_limits(name, shape, spec, limits)
+    wire = np.dtype(dtype).newbyteorder("<")
+    if len(data) != math.prod(shape) * wire.itemsize:
+        raise ProtocolError(SHAPE, f"{name}: {len(data)} data bytes do not fit shape {shape}")
+    arr = np.frombuffer(data, dtype=wire).reshape(shape)
+    return arr if sys.byteorder == "little" else arr.astype(np.dtype(dtype))
+
+
+def _int_list(shape: Any) -> bool:
+    return isinstance(shape, list) and all(type(d) is int for d in shape)
+
+
+def _check_limits(name: str, shape: list[int], spec: ArraySpec, limits: Limits) -> None:
+    """Reject arrays over ``limits`` from the header alone (nothing allocated yet)."""
+    cap = limits.max_array_elems
+    if any(d > cap for d in shape) or math.prod(shape) > cap:
+        raise ProtocolError(TOO_LARGE, f"{name}: shape {shape} over {cap} elements")
+    for sym, size in zip(spec.dims, shape):
+        limit = getattr(limits, _DIM_LIMIT.get(sym, ""), None) if isinstance(sym, str) else None
+        if limit is not None and size > limit:
+            raise ProtocolError(TOO_LARGE, f"{name}: {sym}={size} over limit {limit}")

@@ -1,0 +1,232 @@
+"""Wire messages: frozen, strict pydantic v2 models with validated, read-only numpy fields.
+
+Every model has ``v`` (schema version, must equal :data:`PROTOCOL_VERSION`) and a
+``kind`` literal. Construction or validation failures raise
+:class:`protocol.errors.ProtocolError` (never pydantic's ``ValidationError``).
+Array fields need ``np.ndarray`` of the exact dtype (no implicit casting); they are
+checked for ndim, fixed sizes, finiteness (floats) and size consistency across
+fields (symbolic dims such as ``N``/``L``), then stored as read-only C arrays.
+"""
+from __future__ import annotations
+
+import operator
+from typing import TYPE_CHECKING, Annotated, Literal
+
+import numpy as np
+from pydantic import Field, StringConstraints, field_validator, model_validator
+
+from protocol.errors import BAD_WEIGHTS, SCHEMA
+from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, fail
+
+if TYPE_CHECKING:
+    from sim.frames import Frame
+
+__all__ = [
+    "PROTOCOL_VERSION", "Message", "SensorFrame", "MapSummary", "FusedMap", "StepDone",
+    "CommGraph", "Status", "GroundTruth", "MESSAGE_TYPES",
+]
+
+NAME_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
+Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
+Uint = Annotated[int, Field(ge=0, le=2**63 - 1)]
+NonNeg = Annotated[float, Field(ge=0.0)]
+Pair = Annotated[list[Name], Field(min_length=2, max_length=2)]
+ExtraKey = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
+ExtraVal = float | Int64 | Annotated[str, Field(max_length=256)] | bool | None
+WEIGHT_SUM_TOL = 1e-6
+
+
+def _arr(dtype: str, *dims: str | int, nullable: bool = False):
+    return Annotated[np.ndarray, ArraySpec(dtype, dims, nullable)]
+
+
+def _unique(items: list[str], what: str) -> None:
+    if len(set(items)) != len(items):
+        fail(SCHEMA, f"{what} must be unique")
+
+
+class SensorFrame(Message):
+    """One robot's sensor data for one step (wire twin of ``sim.frames.Frame``).
+
+    control (2,) float64; z (K, 2) float64 range [m], bearing [rad]; ids (K,) int64 >= 0.
+    t, dt in [s]; step >= 0.
+    """
+
+    kind: Literal["sensor_frame"] = "sensor_frame"
+    robot: Name
+    step: Uint
+    t: float
+    dt: NonNeg
+    control: _arr("float64", 2)
+    observed: bool
+    z: _arr("float64", "K", 2)
+    ids: _arr("int64", "K")
+
+    def _check(self) -> None:
+        if (self.ids < 0).any():
+            fail(SCHEMA, "landmark ids must be >= 0")
+
+    def to_frame(self) -> Frame:
+        """Return the equivalent ``sim.frames.Frame`` (writable float64/int64 copies, bit-exact)."""
+        from sim.frames import Frame
+
+        return Frame(robot=self.robot, step=self.step, t=self.t, dt=self.dt,
+                     control=self.control.copy(), observed=self.observed,
+                     z=self.z.copy(), ids=self.ids.copy())
+
+    @classmethod
+    def from_frame(cls, frame: Frame) -> SensorFrame:
+        """Build from a ``sim.frames.Frame``; arrays cast to float64/int64 (exact if already)."""
+        z = np.asarray(frame.z, dtype=np.float64)
+        return cls(robot=frame.robot, step=operator.index(frame.step), t=float(frame.t),
+                   dt=float(frame.dt), control=np.asarray(frame.control, dtype=np.float64),
+                   observed=bool(frame.observed), z=z.reshape(0, 2) if z.size == 0 else z,
+                   ids=np.asarray(frame.ids, dtype=np.int64).reshape(-1))
+
+
+class MapSummary(Message):
+    """A robot's particle summary (published each fusion round).
+
+    pose (3,) float64 [m, m, rad]; weights (N,) float64 normalised, all > 0;
+    ids (L,) int64 sorted unique >= 0; first_seen (L,) int64 step, 0 <= first_seen <= step;
+    positions (L, N, 2) float32 per-particle landmark xy [m];
+    covariances (L, 2, 2) float32 particle-weighted mean covariance [m^2]. L may be 0.
+    seq >= 0 strictly increasing per robot (checked by ``protocol.guard``).
+    """
+
+    kind: Literal["map_summary"] = "map_summary"
+    robot: Name
+    step: Uint
+    seq: Uint
+    t: float
+    pose: _arr("float64", 3)
+    weights: _arr("float64", "N")
+    ids: _arr("int64", "L")
+    first_seen: _arr("int64", "L")
+    positions: _arr("float32", "L", "N", 2)
+    covariances: _arr("float32", "L", 2, 2)
+
+    def _check(self) -> None:
+        w = self.weights
+        if w.size == 0 or (w <= 0).any() or abs(float(w.sum()) - 1.0) > WEIGHT_SUM_TOL:
+            fail(BAD_WEIGHTS, "particle weights must be > 0 and sum to 1")
+        if (self.ids < 0).any() or (np.diff(self.ids) <= 0).any():
+            fail(SCHEMA, "ids must be sorted, unique and >= 0")
+        if (self.first_seen < 0).any() or (self.first_seen > self.step).any():
+            fail(SCHEMA, "first_seen must be in [0, step]")
+
+
+class FusedMap(Message):
+    """A robot's fused map after a fusion round.
+
+    ids (L,) int64 unique >= 0; positions (L, 2) float64 [m]; robots: C unique ids that
+    took part; weights (L, C) float64 >= 0 per-landmark robot weights; round_ms >= 0 [ms].
+    """
+
+    kind: Literal["fused_map"] = "fused_map"
+    robot: Name
+    step: Uint
+    seq: Uint
+    method: Name
+    ids: _arr("int64", "L")
+    positions: _arr("float64", "L", 2)
+    robots: list[Name]
+    weights: _arr("float64", "L", "C")
+    round_ms: NonNeg
+
+    def _bound(self) -> dict[str, int]:
+        return {"C": len(self.robots)}
+
+    def _check(self) -> None:
+        _unique(self.robots, "robots")
+        if (self.ids < 0).any() or len(np.unique(self.ids)) != len(self.ids):
+            fail(SCHEMA, "ids must be unique and >= 0")
+        if (self.weights < 0).any():
+            fail(BAD_WEIGHTS, "fusion weights must be >= 0")
+
+
+class StepDone(Message):
+    """A robot's lockstep acknowledgement: it finished ``step``."""
+
+    kind: Literal["step_done"] = "step_done"
+    robot: Name
+    step: Uint
+
+
+class CommGraph(Message):
+    """Who can talk to whom at ``step``: undirected edges [robot_a, robot_b], a != b."""
+
+    kind: Literal["comm_graph"] = "comm_graph"
+    step: Uint
+    edges: list[Pair]
+
+    @field_validator("edges")
+    @classmethod
+    def _no_loops(cls, edges: list[list[str]]) -> list[list[str]]:
+        if any(a == b for a, b in edges):
+            fail(SCHEMA, "self-loop edge")
+        return edges
+
+
+class Status(Message):
+    """Periodic health/metrics of a robot or the world node (times [s], round time [ms]).
+
+    ``rejected`` maps a reason code to a count; ``extra`` holds flat role-specific values.
+    """
+
+    kind: Literal["status"] = "status"
+    role: Literal["robot", "world"]
+    id: Name
+    pid: Uint
+    step: Uint
+    alive: bool = True
+    lag_s: float | None = None
+    landmarks_local: Uint = 0
+    landmarks_fused: Uint = 0
+    neff: NonNeg | None = None
+    peers_alive: list[Name] = Field(default_factory=list)
+    peer_map_age_s: dict[Name, float] = Field(default_factory=dict)
+    fusion_round_ms: NonNeg | None = None
+    bytes_in: Uint = 0
+    bytes_out: Uint = 0
+    msgs_in: Uint = 0
+    msgs_out: Uint = 0
+    rejected: dict[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,32}$")], Uint] = Field(
+        default_factory=dict)
+    extra: dict[ExtraKey, ExtraVal] = Field(default_factory=dict)
+
+
+class GroundTruth(Message):
+    """World truth at ``step``: landmarks (M, 2) float64 [m] with optional ids (M,) int64
+    (None: row i is landmark i), and poses (R, 3) float64 [m, m, rad] of ``robots`` (R ids)."""
+
+    kind: Literal["ground_truth"] = "ground_truth"
+    step: Uint
+    landmarks: _arr("float64", "M", 2)
+    ids: _arr("int64", "M", nullable=True) = None
+    robots: list[Name]
+    poses: _arr("float64", "R", 3)
+
+    def _bound(self) -> dict[str, int]:
+        return {"R": len(self.robots)}
+
+    def _check(self) -> None:
+        _unique(self.robots, "robots")
+
+    def landmark_ids(self) -> np.ndarray:
+        """(M,) int64 landmark ids (``ids`` or 0..M-1)."""
+        return self.ids if self.ids is not None else np.arange(len(self.landmarks), dtype=np.int64)
+
+    def pose(self, robot: str) -> np.ndarray:
+        """(3,) float64 true pose of ``robot``; KeyError if absent."""
+        if robot not in self.robots:
+            raise KeyError(robot)
+        return self.poses[self.robots.index(robot)]
+
+
+#: kind literal -> model class (the codec's dispatch table).
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    "sensor_frame": SensorFrame, "map_summary": MapSummary, "fused_map": FusedMap,
+    "step_done": StepDone, "comm_graph": CommGraph, "status": Status, "ground_truth": GroundTruth,
+}
