@@ -106,7 +106,7 @@ def simulate_dataset(folder: str | Path, methods: Sequence[str] = (), fusion: Fu
         est[rid].append(filters[rid].pose_estimate())
         times[rid].append(t)
         if progress is not None and n % 1000 == 0:
-            progress(n)
+            progress(100 * n // len(frames))
     traj_t = {r: np.asarray(times[r]) for r in robots}
     traj_est = {r: np.asarray(est[r]).reshape(-1, 3) for r in robots}
     traj_true = {r: groundtruth_at(run, r, traj_t[r]) for r in robots}

@@ -8,9 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from swarm.cli import experiment, simulate
-from swarm.cli import status
-from swarm.cli import robot, up, world
+from swarm.cli import experiment, robot, simulate, status, up, world
 from swarm.cli.errors import UsageError
 
 COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status, "world": world, "robot": robot, "up": up}
@@ -27,10 +25,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def input_errors() -> tuple[type[BaseException], ...]:
     """Exception types that mean bad user input (exit code 2, one line, no traceback)."""
+    from sim.mrclam import DatasetError
     from sim.scenario import ScenarioError
     from swarm.report.files import OutputError
 
-    return (ScenarioError, OutputError, UsageError)
+    return (ScenarioError, DatasetError, OutputError, UsageError)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,6 +20,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds (default: scenario's, 40)")
     p.add_argument("--association", choices=("id", "nn"), default="id", help="cross-robot landmark association")
     p.add_argument("--steps", type=int, default=None, help="override the scenario's step count")
+    p.add_argument("--dataset", default=None, metavar="mrclam:DIR",
+                   help="replay a real dataset instead of a scenario (UTIAS MRCLAM run folder)")
+    p.add_argument("--robots", default=None, help="dataset: comma-separated robots to use (default all)")
+    p.add_argument("--duration", type=float, default=None, help="dataset: replay only the first SECONDS")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="force the progress bar on/off")
     p.set_defaults(run=run)
@@ -69,17 +73,48 @@ def run(args) -> int:
     from swarm.report.write import write_outputs
     from swarm.runner import simulate
 
-    sc = load(args)
-    methods = parse_methods(args.fusion, len(sc.robots) < 2)
     out = prepare_dir(args.out)
-    t0 = time.perf_counter()
-    with progress_bar(sc.steps, f"{sc.name} seed {args.seed}", args.progress) as update:
-        res = simulate(sc, args.seed, methods, association=args.association, progress=update)
-    wall = time.perf_counter() - t0
+    if args.dataset is not None:
+        res, wall = run_dataset(args)
+    else:
+        sc = load(args)
+        methods = parse_methods(args.fusion, len(sc.robots) < 2)
+        t0 = time.perf_counter()
+        with progress_bar(sc.steps, f"{sc.name} seed {args.seed}", args.progress) as update:
+            res = simulate(sc, args.seed, methods, association=args.association, progress=update)
+        wall = time.perf_counter() - t0
     metrics = build_metrics(res, wall)
     write_outputs(res, metrics, out, plots=not args.no_plots)
     _print_summary(metrics, out)
     return 0
+
+
+def parse_dataset(text: str) -> str:
+    """The folder of ``--dataset mrclam:DIR`` (UsageError for another kind or a missing folder)."""
+    from pathlib import Path
+
+    from swarm.cli.errors import UsageError
+
+    kind, _, folder = text.partition(":")
+    if kind != "mrclam" or not folder:
+        raise UsageError(f"--dataset must be mrclam:DIR, got {text!r}")
+    if not Path(folder).is_dir():
+        raise UsageError(f"dataset folder {folder} does not exist")
+    return folder
+
+
+def run_dataset(args):
+    """Replay the dataset of ``--dataset``; returns (RunResult, wall seconds)."""
+    from swarm.dataset_run import simulate_dataset
+
+    folder = parse_dataset(args.dataset)
+    robots = [r.strip() for r in args.robots.split(",")] if args.robots else None
+    methods = parse_methods(args.fusion, robots is not None and len(robots) < 2)
+    t0 = time.perf_counter()
+    with progress_bar(100, f"replay {folder}", args.progress) as update:
+        res = simulate_dataset(folder, methods, robots=robots, t_end=args.duration, seed=args.seed,
+                               progress=update)
+    return res, time.perf_counter() - t0
 
 
 def _print_summary(metrics: dict, out) -> None:
