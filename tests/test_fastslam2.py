@@ -1,0 +1,268 @@
+"""FastSLAM 2.0 (swarm.fastslam2): Jacobians, equivalence with the per-particle reference
+(tests/reference_fastslam2.py, a transcription of Bailey's MATLAB), resampling, determinism,
+weights, and the Gaussian helpers."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.special import logsumexp
+from scipy.stats import multivariate_normal
+
+import reference_fastslam2 as ref
+from sim.builtins import builtin
+from sim.params import Params
+from sim.world import World
+from swarm import fastslam2
+from swarm.filter import FastSLAM2
+from swarm.gauss import chol, log_gauss, log_gauss2
+from swarm.geometry import wrap_angle
+from swarm.motion import BicycleModel
+from swarm.particles import (EpochDraws, draw_epoch, init_particles, neff, resample,
+                             stratified_indices)
+from swarm.runner import simulate
+
+
+def random_spd(rng, shape, d, scale=1.0):
+    """Random symmetric positive definite matrices (*shape, d, d)."""
+    A = rng.normal(size=shape + (d, d)) * scale
+    return A @ np.swapaxes(A, -1, -2) + 0.1 * scale**2 * np.eye(d)
+
+
+# ----------------------------------------------------------------------------- Jacobians
+
+def test_observation_jacobians_match_central_differences():
+    rng = np.random.default_rng(1)
+    n = 50
+    pose = np.column_stack([rng.uniform(-50, 50, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    ang, rng_ = rng.uniform(-np.pi, np.pi, n), rng.uniform(1.0, 30.0, n)
+    lm = pose[:, :2] + rng_[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    P = random_spd(rng, (n,), 2, 0.3)
+    R = Params().R
+    _, hv, hf, S = fastslam2.observation_model(pose, lm, P, R)
+
+    def zp(pose_, lm_):
+        return fastslam2.observation_model(pose_, lm_, P, R)[0]
+
+    def diff(f, x, k, h=1e-6):
+        e = np.zeros_like(x)
+        e[:, k] = h
+        d = f(x + e) - f(x - e)
+        d[:, 1] = wrap_angle(d[:, 1])
+        return d / (2 * h)
+
+    hv_num = np.stack([diff(lambda x: zp(x, lm), pose, k) for k in range(3)], axis=-1)
+    hf_num = np.stack([diff(lambda x: zp(pose, x), lm, k) for k in range(2)], axis=-1)
+    np.testing.assert_allclose(hv, hv_num, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(hf, hf_num, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(S, hf @ P @ np.swapaxes(hf, 1, 2) + R, rtol=1e-12, atol=1e-15)
+
+
+# ----------------------------------------------------------------------------- equivalence
+
+def assert_same_state(ps, parts, where):
+    """The vectorised state ``ps`` equals the reference particles ``parts``."""
+    q = ref.to_particle_set(parts, ps.seen.shape[0])
+    np.testing.assert_array_equal(ps.seen, q.seen, err_msg=where)
+    np.testing.assert_array_equal(ps.first_seen, q.first_seen, err_msg=where)
+    np.testing.assert_allclose(ps.pose[:, :2], q.pose[:, :2], rtol=1e-7, atol=1e-9, err_msg=where)
+    assert np.max(np.abs(wrap_angle(ps.pose[:, 2] - q.pose[:, 2]))) < 1e-9, where
+    np.testing.assert_allclose(ps.pose_cov, q.pose_cov, rtol=1e-7, atol=1e-15, err_msg=where)
+    # log-weights: the reference keeps linear weights; compare where they are representable
+    ok = np.exp(q.logw) > 1e-250
+    np.testing.assert_allclose(ps.logw[ok], q.logw[ok], rtol=0, atol=1e-7, err_msg=where)
+    assert np.all(ps.logw[~ok] < -500), where
+    m = ps.seen
+    np.testing.assert_allclose(ps.lm_mean[:, m], q.lm_mean[:, m], rtol=1e-7, atol=1e-9, err_msg=where)
+    np.testing.assert_allclose(ps.lm_cov[:, m], q.lm_cov[:, m], rtol=1e-7, atol=1e-13, err_msg=where)
+
+
+def test_vectorised_step_equals_per_particle_reference():
+    """Same frames, same EpochDraws: the vectorised filter and Bailey's loop agree.
+
+    Tolerance rtol 1e-7 (observed differences ~1e-11 relative): the two differ only by
+    round-off -- Kalman vs information form of the proposal (cond(Pv) ~ 1e5), closed-form
+    2x2 inverses vs Cholesky, and the summation order of the log-weights.
+    """
+    sc = builtin("paper-square")
+    p = sc.params.replace(particles=40)
+    world, robot = World(dataclasses.replace(sc, params=p), seed=5), sc.robots[0]
+    motion = BicycleModel(p.wheelbase)
+    ps = init_particles(p.particles, robot.start)
+    parts = ref.from_particle_set(ps)
+    rng = np.random.default_rng(11)
+    stats, new_only = {}, 0
+    for _ in range(400):
+        f = world.advance()[robot.id]
+        ps = fastslam2.predict(ps, f.control, f.dt, motion, p.Q)
+        parts = ref.ref_predict(parts, f.control, f.dt, p.wheelbase, p.Q)
+        if f.observed and len(f.ids):
+            new_only += int(not ps.seen[f.ids[f.ids < ps.seen.shape[0]]].any())
+            draws = draw_epoch(rng, p.particles)
+            ps = fastslam2.observe(ps, f.z, f.ids, f.step, p.R, p.neff_ratio, draws)
+            parts = ref.ref_observe(parts, f.z, f.ids, f.step, p.R, p.neff_ratio, draws, stats)
+            assert_same_state(ps, parts, f"step {f.step}")
+    assert stats["mapped"] >= 50 and stats["new"] >= 3 and new_only >= 1
+    assert 1 <= stats["resampled"] < stats["mapped"]  # both branches of the Neff test
+    assert ps.seen.sum() >= 5
+
+
+# ----------------------------------------------------------------------------- resampling
+
+def random_set(rng, n=8, m=5):
+    ps = init_particles(n, np.zeros(3), m)
+    return dataclasses.replace(
+        ps, pose=rng.normal(size=(n, 3)), pose_cov=random_spd(rng, (n,), 3),
+        logw=np.log(rng.dirichlet(np.ones(n))), lm_mean=rng.normal(size=(n, m, 2)),
+        lm_cov=random_spd(rng, (n, m), 2), seen=np.ones(m, dtype=bool))
+
+
+def test_resampled_particles_share_no_memory():
+    rng = np.random.default_rng(2)
+    ps = random_set(rng)
+    out = resample(ps, np.array([3, 3, 3, 0, 0, 5, 5, 5]))
+    for name in ("pose", "pose_cov", "lm_mean", "lm_cov"):
+        a = getattr(out, name)
+        assert not np.shares_memory(a, getattr(ps, name)), name
+        assert not np.shares_memory(a[0], a[1]), name
+        before = a[1].copy()
+        a[0] += 1.0
+        np.testing.assert_array_equal(a[1], before, err_msg=name)
+        np.testing.assert_array_equal(a[2], before, err_msg=name)
+        np.testing.assert_array_equal(getattr(ps, name)[3], before, err_msg=name)
+    np.testing.assert_allclose(out.logw, -np.log(8))
+
+
+def test_observe_with_resampling_gives_independent_particles():
+    rng = np.random.default_rng(3)
+    ps = random_set(rng, n=6, m=3)
+    ps = dataclasses.replace(ps, lm_mean=ps.lm_mean + np.array([10.0, 0.0]),
+                             pose_cov=np.tile(1e-4 * np.eye(3), (6, 1, 1)))
+    z = np.array([[10.0, 0.0], [10.5, 0.1]])
+    draws = EpochDraws(rng.standard_normal((6, 3)), rng.random(6))
+    out = fastslam2.observe(ps, z, np.array([0, 1]), 1, Params().R, 1.0, draws)
+    assert np.allclose(out.logw, -np.log(6))  # neff_ratio 1: resampled
+    out.lm_mean[0, 0] += 100.0
+    assert np.sum(np.abs(out.lm_mean[:, 0] - out.lm_mean[0, 0]).max(axis=1) < 1) == 1
+
+
+def test_stratified_weight_one_particle_takes_all():
+    rng = np.random.default_rng(4)
+    w = np.zeros(20)
+    w[7] = 1.0
+    np.testing.assert_array_equal(stratified_indices(w, rng.random(20)), np.full(20, 7))
+
+
+def test_stratified_uniform_weights_keep_every_index():
+    rng = np.random.default_rng(5)
+    for n in (1, 7, 100):
+        np.testing.assert_array_equal(stratified_indices(np.full(n, 1.0 / n), rng.random(n)), np.arange(n))
+
+
+def test_stratified_counts_follow_weights():
+    """Stratified property: the number of copies of particles 0..j is within 1 of N * cumsum(w)_j.
+
+    (Per particle the count is then within 2 of N w_j, not 1: an interval of weight w_j can
+    catch a point from each of two partially covered strata -- e.g. N w_j = 1.5 gives 3.)
+    """
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        n = 100
+        w = rng.dirichlet(np.full(n, 0.5))
+        c = np.bincount(stratified_indices(w, rng.random(n)), minlength=n)
+        assert c.sum() == n
+        assert np.all(np.abs(np.cumsum(c) - n * np.cumsum(w)) < 1 + 1e-9)
+        assert np.all(np.abs(c - n * w) < 2)
+        assert np.all(c[w == 0] == 0)
+
+
+# ----------------------------------------------------------------------------- determinism
+
+def trajectories_and_maps(seed):
+    sc = dataclasses.replace(builtin("paper-square"), steps=600)
+    res = simulate(sc, seed=seed, methods=())
+    return res.traj_est, res.final_local
+
+
+def test_seed_reproduces_run_bit_for_bit():
+    t1, m1 = trajectories_and_maps(3)
+    t2, m2 = trajectories_and_maps(3)
+    t3, _ = trajectories_and_maps(4)
+    assert set(t1) == set(t2) == {"r1", "r2"}
+    for rid in t1:
+        assert np.array_equal(t1[rid], t2[rid])
+        assert np.array_equal(m1[rid].ids, m2[rid].ids) and len(m1[rid].ids) > 0
+        assert np.array_equal(m1[rid].xy, m2[rid].xy)
+        assert np.array_equal(m1[rid].cov, m2[rid].cov)
+        assert np.array_equal(m1[rid].first_seen, m2[rid].first_seen)
+        assert not np.array_equal(t1[rid], t3[rid])
+
+
+# ----------------------------------------------------------------------------- weights
+
+def test_log_weights_normalised_and_resampling_only_below_threshold(monkeypatch):
+    calls = {"neff": [], "resampled": 0}
+    update, resample_ = fastslam2.update_mapped, fastslam2.resample
+
+    def spy_update(*a, **k):
+        out = update(*a, **k)
+        calls["neff"].append(neff(out))
+        return out
+
+    def spy_resample(ps, keep):
+        calls["resampled"] += 1
+        assert neff(ps) < 0.75 * ps.n
+        return resample_(ps, keep)
+
+    monkeypatch.setattr(fastslam2, "update_mapped", spy_update)
+    monkeypatch.setattr(fastslam2, "resample", spy_resample)
+    sc = builtin("paper-square")
+    world, robot = World(sc, seed=7), sc.robots[0]
+    filt = FastSLAM2(sc.params, robot.start, np.random.default_rng(8))
+    for _ in range(800):
+        filt.step(world.advance()[robot.id])
+        lw = filt.state.logw
+        assert np.all(np.isfinite(lw))
+        assert abs(logsumexp(lw)) < 1e-12
+    below = sum(v < 0.75 * sc.params.particles for v in calls["neff"])
+    assert calls["resampled"] == below >= 1
+    assert below < len(calls["neff"])
+
+
+# ----------------------------------------------------------------------------- gauss helpers
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_log_gauss_matches_scipy(d):
+    rng = np.random.default_rng(9)
+    P = random_spd(rng, (20,), d, 0.5)
+    v = rng.normal(size=(20, d))
+    want = [multivariate_normal(np.zeros(d), P[i]).logpdf(v[i]) for i in range(20)]
+    np.testing.assert_allclose(log_gauss(v, P), want, rtol=1e-10)
+
+
+def test_log_gauss2_matches_scipy_over_leading_axes():
+    rng = np.random.default_rng(10)
+    S = random_spd(rng, (4, 5), 2, 0.2)
+    v = rng.normal(size=(4, 5, 2)) * 0.3
+    want = np.array([[multivariate_normal(np.zeros(2), S[i, j]).logpdf(v[i, j]) for j in range(5)]
+                     for i in range(4)])
+    np.testing.assert_allclose(log_gauss2(v, S), want, rtol=1e-10)
+
+
+def test_chol_is_cholesky_for_positive_definite():
+    rng = np.random.default_rng(11)
+    P = random_spd(rng, (6,), 3)
+    np.testing.assert_allclose(chol(P), np.linalg.cholesky(P), rtol=1e-14)
+
+
+def test_chol_fallback_on_nearly_singular_matrix():
+    rng = np.random.default_rng(12)
+    a = rng.normal(size=3)
+    bad = np.outer(a, a) - 1e-17 * np.eye(3)  # rank one, numerically indefinite
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(bad)
+    P = np.stack([bad, random_spd(rng, (), 3)])
+    L = chol(P)
+    assert np.all(np.isfinite(L))
+    np.testing.assert_allclose(L @ np.swapaxes(L, 1, 2), P, rtol=0, atol=1e-12 * np.trace(bad))
