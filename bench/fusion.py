@@ -4,9 +4,9 @@ Run with ``python bench/fusion.py`` (from the repo root) [--landmarks 35]
 [--particles 100] [--repeats 30]. Maps are synthetic: 35 landmarks seen by every
 robot, each robot's estimate of a landmark drifted by ~0.5 m, particle clouds of
 0.05-0.4 m spread, random particle weights, float32 positions as on the wire.
-Prints the median and the minimum over the repeats (the machine may be shared; the
-minimum is the least disturbed figure). Target: < 5 ms per round, 5 robots x 100
-particles, 35 landmarks.
+Prints the median wall time and the median CPU time of the process over the repeats:
+on a shared machine the wall time includes waiting for the CPU, the CPU time does not.
+Target: < 5 ms per round, 5 robots x 100 particles, 35 landmarks.
 """
 from __future__ import annotations
 
@@ -42,28 +42,29 @@ def synthetic_maps(rng: np.random.Generator, robots: int, landmarks: int,
 
 def time_rule(rule, maps: list[RobotMap], params: FusionParams,
               repeats: int) -> tuple[float, float]:
-    """(median, minimum) wall time of ``rule(maps, params)`` in ms over ``repeats``."""
+    """(wall, CPU) median time of ``rule(maps, params)`` in ms over ``repeats``."""
     rule(maps, params)  # warm-up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rule(maps, params)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times)), 1e3 * float(np.min(times))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
 
 
 def run(landmarks: int, particles: int, repeats: int, seed: int = 0) -> None:
-    """Print a table: rule x robots -> median (min) ms per round."""
+    """Print a table: rule x robots -> median wall (CPU) ms per round."""
     rng = np.random.default_rng(seed)
     params = FusionParams()
     robot_counts = (2, 5)
     maps = {c: synthetic_maps(rng, c, landmarks, particles) for c in robot_counts}
     print(f"{landmarks} landmarks, {particles} particles/robot, {repeats} repeats: "
-          "ms per fusion round, median (min)")
+          "ms per fusion round, median wall (CPU)")
     print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}" for c in robot_counts))
     for name, rule in RULES.items():
         cells = [time_rule(rule, maps[c], params, repeats) for c in robot_counts]
-        print(f"{name:8s}" + "".join(f"{f'{med:7.2f} ({low:.2f})':>18s}" for med, low in cells))
+        print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}" for wall, cpu in cells))
 
 
 def main(argv: list[str] | None = None) -> None:

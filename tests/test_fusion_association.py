@@ -79,7 +79,8 @@ def test_scores_on_a_hand_made_example():
               ("a", 2): 1, ("b", 3): 1,               # wrong pair
               ("b", 2): 2}                            # missed: (a,2)-(b,2)
     scores = association_scores(labels)
-    assert scores == {"precision": 0.75, "recall": 0.75, "pairs_true": 4, "pairs_predicted": 4}
+    assert scores == {"precision": 0.75, "recall": 0.75, "pairs_true": 4, "pairs_predicted": 4,
+                      "true_positive": 3}
     assert association_scores(labels, truth=lambda r, i: i)["precision"] == 0.75
 
 

@@ -15,7 +15,8 @@ def make_map(rng, robot, ids, centres, sigma=0.2, n=100, first_seen=None, dtype=
     """A RobotMap with particle clouds of spread ``sigma`` [m] around ``centres`` (L, 2)."""
     ids = np.asarray(ids)
     sig = np.broadcast_to(np.asarray(sigma, dtype=float), ids.shape)
-    positions = np.asarray(centres)[:, None, :] + sig[:, None, None] * rng.normal(size=(ids.size, n, 2))
+    noise = sig[:, None, None] * rng.normal(size=(ids.size, n, 2))
+    positions = np.asarray(centres)[:, None, :] + noise
     w = rng.uniform(0.2, 1.0, n)
     fs = np.zeros(ids.size, dtype=np.int64) if first_seen is None else np.asarray(first_seen)
     return RobotMap(robot, w / w.sum(), ids, positions.astype(dtype),
@@ -138,7 +139,8 @@ def test_best_takes_the_robot_with_the_smallest_spread():
     a = make_map(rng, "a", [0, 1], [[0, 0], [5, 5]], [0.1, 0.6])
     b = make_map(rng, "b", [0, 1], [[1, 0], [6, 5]], [0.4, 0.2])
     fused = RULES["best"]([a, b], FusionParams())
-    assert particle_spread(a)[0] < particle_spread(b)[0] and particle_spread(b)[1] < particle_spread(a)[1]
+    spread_a, spread_b = particle_spread(a), particle_spread(b)
+    assert spread_a[0] < spread_b[0] and spread_b[1] < spread_a[1]
     np.testing.assert_array_equal(fused.weights, [[1, 0], [0, 1]])
     np.testing.assert_allclose(fused.positions, [local_estimates(a)[0], local_estimates(b)[1]])
 
@@ -233,3 +235,15 @@ def test_fuse_dispatch_and_parameter_checks():
         FusionParams(R=-1)
     with pytest.raises(ValueError):
         mp([maps[0], maps[0]])  # duplicate robot names
+
+
+@pytest.mark.parametrize("name", sorted(RULES))
+def test_maps_without_landmarks_fuse_to_an_empty_map(name):
+    rng = np.random.default_rng(45)
+    empty = make_map(rng, "a", np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+    other = make_map(rng, "b", [3], [[1.0, 2.0]])
+    also_empty = make_map(rng, "c", np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+    assert RULES[name]([empty, also_empty]).positions.shape == (0, 2)
+    fused = RULES[name]([empty, other])
+    np.testing.assert_array_equal(fused.ids, [3])
+    np.testing.assert_allclose(fused.positions, local_estimates(other))

@@ -139,7 +139,8 @@ def association_scores(labels: Labels,
     default the local id (in simulation the local ids are the true ids).
     A predicted pair = two robots' landmarks with the same label; a true pair = two
     robots' landmarks with the same true id. Empty sets score 1.0.
-    Returns dict(precision, recall, pairs_true, pairs_predicted).
+    Returns dict(precision, recall, pairs_true, pairs_predicted, true_positive), the
+    last the number of predicted pairs that are true (to pool rounds).
     """
     truth = truth or (lambda robot, local_id: local_id)
     predicted, true = defaultdict(list), defaultdict(list)
@@ -149,4 +150,4 @@ def association_scores(labels: Labels,
     p, t = _cross_robot_pairs(predicted), _cross_robot_pairs(true)
     hits = len(p & t)
     return {"precision": hits / len(p) if p else 1.0, "recall": hits / len(t) if t else 1.0,
-            "pairs_true": len(t), "pairs_predicted": len(p)}
+            "pairs_true": len(t), "pairs_predicted": len(p), "true_positive": hits}

@@ -17,13 +17,16 @@ scaled by 1/s, where s I bounds the Hessian H = sum_p (w_p / d_p)(I - u_p u_p^T)
 above; in 2-D tr(H) = s, so when the points are spread along a line (two robots' clouds
 side by side) one eigenvalue of H is tiny and Weiszfeld crawls along the flat valley:
 stopped by a 1e-4 m step it was measured up to 4 cm from the optimum. Off the data points
-each iteration therefore also forms the Newton point y + H^-1 R and takes it; if f went up
-at the next evaluation, that step is undone and the Vardi-Zhang step taken instead, so f
-still decreases monotonically over accepted iterates. ``newton=False`` is plain
-Weiszfeld-Vardi-Zhang.
+each iteration therefore also forms the Newton point y + H^-1 R and takes it. If f went
+up at the next evaluation, that step is undone: first the data point the last accepted
+iterate was drawn to is tried (Newton's quadratic model fails at a median sitting on a
+data point, where Weiszfeld converges only linearly), then the Vardi-Zhang step, which
+always descends; so f decreases over accepted iterates and the fixed point is the same.
+``newton=False`` is plain Weiszfeld-Vardi-Zhang.
 
-The iteration itself is in ``swarm.fusion.weiszfeld`` (vectorised over sets; converged
-sets leave the working arrays, so they stop changing while the others go on).
+The iteration itself is in ``swarm.fusion.weiszfeld`` (vectorised over sets; a set's
+result is recorded when its step drops below tol, so converged sets stop changing while
+the others go on).
 """
 from __future__ import annotations
 

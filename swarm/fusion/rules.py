@@ -19,9 +19,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from swarm.fusion.baselines import best, gm, mean, robust
-from swarm.fusion.median import weiszfeld
 from swarm.fusion.stack import Stack, fused_map, stack_maps
 from swarm.fusion.types import FusedMap, FusionParams, RobotMap
+from swarm.fusion.weiszfeld import Workspace, rowdot, weiszfeld
 
 Rule = Callable[[Sequence[RobotMap], FusionParams], FusedMap]
 
@@ -51,14 +51,18 @@ def tmp_initial_weights(seen: np.ndarray, first_seen: np.ndarray, a: float) -> n
 
 
 def median_distances(px: np.ndarray, py: np.ndarray, particle_w: np.ndarray,
-                     median: np.ndarray) -> np.ndarray:
+                     median: np.ndarray, scratch: np.ndarray | None = None) -> np.ndarray:
     """D[c] = sum_i w[c, i] |z[c, i] - O| per landmark and robot (eq. 9), (L, C) [m].
 
     px, py : (L, C*N) particle coordinates [m]; particle_w : (L, C, N) each robot's
-    own normalised particle weights; median : (L, 2) the medians O [m].
+    own normalised particle weights; median : (L, 2) the medians O [m];
+    scratch : optional (>= 2, >= L, C*N) float buffers.
     """
-    d = np.sqrt((px - median[:, :1]) ** 2 + (py - median[:, 1:]) ** 2)
-    return np.einsum("lcn,lcn->lc", particle_w, d.reshape(particle_w.shape))  # eq. 9
+    d, t = scratch[:2, : px.shape[0]] if scratch is not None else np.empty((2,) + px.shape)
+    np.square(np.subtract(px, median[:, :1], out=d), out=d)
+    np.square(np.subtract(py, median[:, 1:], out=t), out=t)
+    np.sqrt(np.add(d, t, out=d), out=d)
+    return rowdot(particle_w, d.reshape(particle_w.shape))  # eq. 9
 
 
 def inverse_distance_weights(distances: np.ndarray, seen: np.ndarray,
@@ -100,18 +104,18 @@ def mposterior_weights(stack: Stack, initial: np.ndarray,
         return weights, iterations
     px, py, _ = _centred_particles(stack, rows)
     own_w, seen = stack.particle_w[rows], stack.seen[rows]
-    median = None
+    workspace, wt, median = Workspace(*px.shape), np.empty(own_w.shape), None
     for _ in range(params.R):
-        wt = (weights[rows][:, :, None] * own_w).reshape(rows.size, -1)  # eq. 8
+        np.multiply(weights[rows][:, :, None], own_w, out=wt)  # eq. 8
         if median is None or not params.warm_start:  # start at the weighted mean
-            median = _weighted_mean(px, py, wt)
-        median, steps = weiszfeld(px, py, wt, median, params.tol, params.max_iter,
-                                  params.newton)  # eqs. 6-7
+            median = _weighted_mean(px, py, wt.reshape(px.shape))
+        median, steps = weiszfeld(px, py, wt.reshape(px.shape), median, params.tol,
+                                  params.max_iter, params.newton, workspace)  # eqs. 6-7
         # Eq. 9 weights the distances with wt = W[c] w[c, i]; used with W_median = 1/D
         # alone the robot weights would flip every iteration (W' ~ 1/W). With eq. 11's
         # product W[c] * W_median the W[c] cancels, so D uses each robot's own
         # normalised particle weights w[c, i], and W = 1/D normalised (DESIGN.md s. 1).
-        distances = median_distances(px, py, own_w, median)  # eq. 9
+        distances = median_distances(px, py, own_w, median, workspace.scratch)  # eq. 9
         weights[rows] = inverse_distance_weights(distances, seen, params.distance_floor)
         iterations[rows] += steps
     return weights, iterations

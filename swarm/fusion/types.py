@@ -79,17 +79,20 @@ class FusionParams:
     """Parameters of the fusion rules (all rules take the same object).
 
     R : MP/TMP reweighting iterations (paper steps 4-6, "a limited iteration step R";
-        the paper gives no value). The update W <- 1/D(O(W)) settles fast: O moves
-        toward the tighter robot and D, hence W, changes less each time; on clouds
-        like FastSLAM's the robot weights change by < 1e-3 after 3-4 iterations, so 5
-        is converged with a margin at bounded cost. R = 0 means "initial weights
-        only" (MP: 1/|C|, eq. 10; TMP: eqs. 17-19) and computes no median.
+        the paper gives no value). W <- 1/D(O(W)) settles onto a fixed point: on the
+        synthetic maps of ``bench/fusion.py`` (35 landmarks, 0.5 m drift), at R = 5
+        the median landmark's weights are within 0.002 of the R -> inf values and
+        the 90th-percentile fused position within 0.2 cm (2 robots) to 5 cm (5
+        robots) of it, against 2-12 cm at R = 3 - small next to FastSLAM's 0.2-1.2 m
+        landmark errors; each iteration costs one batched median. R = 0 means
+        "initial weights only" (MP: 1/|C|, eq. 10; TMP: eqs. 17-19), no median.
     a : TMP divergence per step [1/step] (eq. 17; the paper gives no value). Its
         Table 1 shows landmark error growing ~linearly, 0.33 m at step 4 to 7.3 m at
         step 4344 (steps of 0.025 s); its Table 2 weights span 0.14-0.86, |logit| up
         to ~1.8, for robots that met ~2400 steps into the run. a = 1e-3 maps a
         1000-step head start to weights 0.73/0.27 and 2000 steps to 0.88/0.12, the
-        same range.
+        same range. Steps are the filter's control steps (dt = 0.025 s): rescale a if
+        ``first_seen`` counts something else.
     tol : Weiszfeld stopping tolerance [m] (step length); max_iter : its cap.
     newton : Newton-accelerated Weiszfeld (see ``swarm.fusion.median``): the same
         median, 3-5 instead of 10-100 iterations, and far closer to the optimum at the
@@ -97,7 +100,10 @@ class FusionParams:
     warm_start : start each reweighting iteration's median from the previous median
         instead of the weighted mean (same answer within tol, fewer iterations).
     distance_floor : guard on D [m] (a robot whose particles all sit on O).
-    k : robust rule's cut-off, in units of the robots' median distance to the centre.
+    k : robust rule's cut-off (>= 1), in units of the robots' median distance to the
+        centre. With honest robots scattered as a 2-D Gaussian (Rayleigh distances)
+        k = 2 drops one with probability 2^-4 = 1/16 at little cost, while a robot
+        off by more than twice the typical disagreement is cut.
     scale_floor : robust rule's floor on that scale [m] (robots that agree to within
         a few cm must not be cut for differing by millimetres).
     """
@@ -114,7 +120,7 @@ class FusionParams:
 
     def __post_init__(self) -> None:
         """Reject meaningless values early."""
-        if self.R < 0 or self.max_iter < 1 or self.tol <= 0 or self.k <= 0:
+        if self.R < 0 or self.max_iter < 1 or self.tol <= 0 or self.k < 1:
             raise ValueError(f"invalid fusion parameters: {self}")
 
 
