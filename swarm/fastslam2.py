@@ -11,7 +11,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from swarm.gauss import EPS, chol, inv2, log_gauss, log_gauss2
+from swarm import rangebearing as rb
+from swarm.gauss import EPS, chol3, chol3_apply, log_gauss3
 from swarm.geometry import wrap_angle
 from swarm.motion import MotionModel, propagate_covariance
 from swarm.particles import EpochDraws, ParticleSet, ensure_capacity, neff, resample, stratified_indices
@@ -62,20 +63,17 @@ def refine_proposal(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, R: np.ndarr
     z : (K, 2) observations of mapped landmarks ``ids`` (K,).  Returns the proposal mean
     (N, 3) and covariance (N, 3, 3), one feature after another with the Jacobians at the
     refined mean.  Bailey writes Pv = inv(Hv^T S^-1 Hv + inv(Pv)), xv += Pv Hv^T S^-1 nu;
-    we use the identical Kalman form (matrix inversion lemma) Pv -= G Hv Pv,
-    xv += G nu with G = Pv Hv^T (Hv Pv Hv^T + S)^-1, which never inverts the nearly
-    singular pose covariance left by the previous sample (Pv = eps I).
+    we use the identical Kalman form (matrix inversion lemma, ``rangebearing.pose_update``),
+    which never inverts the nearly singular pose covariance left by the previous sample.
     """
-    xv, Pv = ps.pose.copy(), ps.pose_cov
+    xv, Pv = ps.pose.T, ps.pose_cov.transpose(1, 2, 0)  # particle axis last (see rangebearing)
     for k, j in enumerate(ids):
-        zp, hv, _, S = observation_model(xv, ps.lm_mean[:, j], ps.lm_cov[:, j], R)
-        pht = Pv @ np.swapaxes(hv, 1, 2)  # (N, 3, 2)
-        gain = pht @ inv2(hv @ pht + S)
-        Pv = Pv - gain @ np.swapaxes(pht, 1, 2)
-        Pv = 0.5 * (Pv + np.swapaxes(Pv, 1, 2))
-        xv = xv + (gain @ innovation(z[k], zp)[:, :, None])[:, :, 0]
+        lin = rb.linearise_t(xv, ps.lm_mean[:, j].T, ps.lm_cov[:, j].transpose(1, 2, 0), R)
+        nu_r, nu_b = rb.innovation(z[k], lin)
+        xv, Pv = rb.pose_update(xv, Pv, lin, nu_r, nu_b)
+    xv = np.ascontiguousarray(xv.T)
     xv[:, 2] = wrap_angle(xv[:, 2])
-    return xv, Pv
+    return xv, np.ascontiguousarray(Pv.transpose(2, 0, 1))
 
 
 def pose_delta(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -85,9 +83,9 @@ def pose_delta(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return d
 
 
-def sample_pose(xv: np.ndarray, Pv: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """xv + chol(Pv) n for standard normals n (N, 3); heading wrapped."""
-    xs = xv + (chol(Pv) @ normals[:, :, None])[:, :, 0]
+def sample_pose(xv: np.ndarray, Pv: np.ndarray, normals: np.ndarray, L=None) -> np.ndarray:
+    """xv + chol(Pv) n for standard normals n (N, 3); heading wrapped.  L : chol3(Pv) if known."""
+    xs = xv + chol3_apply(chol3(Pv) if L is None else L, normals)
     xs[:, 2] = wrap_angle(xs[:, 2])
     return xs
 
@@ -98,14 +96,11 @@ def weigh_and_update(ps: ParticleSet, xs: np.ndarray, z: np.ndarray, ids: np.nda
 
     Returns (loglik (N,), lm_mean (N, K, 2), lm_cov (N, K, 2, 2)) for those landmarks.
     """
-    P = ps.lm_cov[:, ids]
-    zp, _, hf, S = observation_model(xs[:, None, :], ps.lm_mean[:, ids], P, R)
-    nu = innovation(z[None, :, :], zp)
-    loglik = log_gauss2(nu, S).sum(axis=1)
-    W = P @ np.swapaxes(hf, -1, -2) @ inv2(S)  # Kalman gain (N, K, 2, 2)
-    mean = ps.lm_mean[:, ids] + (W @ nu[..., None])[..., 0]
-    cov = P - W @ S @ np.swapaxes(W, -1, -2)
-    return loglik, mean, 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    mean, P = ps.lm_mean[:, ids], ps.lm_cov[:, ids]
+    lin = rb.linearise(xs[:, None, :], mean, P, R)
+    nu_r, nu_b = rb.innovation(z[None, :, :], lin)
+    loglik = rb.log_likelihood(nu_r, nu_b, lin).sum(axis=1)
+    return (loglik,) + rb.feature_update(mean, P, lin, nu_r, nu_b)
 
 
 def update_mapped(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, R: np.ndarray, draws: EpochDraws) -> ParticleSet:
@@ -115,9 +110,11 @@ def update_mapped(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, R: np.ndarray
     """
     xv0, Pv0 = ps.pose, ps.pose_cov
     xv, Pv = refine_proposal(ps, z, ids, R)
-    xs = sample_pose(xv, Pv, draws.proposal)
+    L = chol3(Pv)
+    xs = sample_pose(xv, Pv, draws.proposal, L)
     loglik, mean, cov = weigh_and_update(ps, xs, z, ids, R)
-    logw = ps.logw + loglik + log_gauss(pose_delta(xv0, xs), Pv0) - log_gauss(pose_delta(xv, xs), Pv)
+    log_prior = log_gauss3(pose_delta(xv0, xs), chol3(Pv0))
+    logw = ps.logw + loglik + log_prior - log_gauss3(pose_delta(xv, xs), L)
     lm_mean, lm_cov = ps.lm_mean.copy(), ps.lm_cov.copy()
     lm_mean[:, ids], lm_cov[:, ids] = mean, cov
     logw = logw - np.logaddexp.reduce(logw)

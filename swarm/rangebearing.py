@@ -1,0 +1,113 @@
+"""The range-bearing observation model in component form, vectorised over any leading shape.
+
+Small stacked matrix products (numpy matmul on (N, 2, 2)) cost ~15 us each at N = 100;
+writing the 2x2 and 3x2 algebra out per component is 3-4x faster, which is what makes
+the filter's sequential per-feature loop cheap.  ``swarm.fastslam2.observation_model``
+gives the same quantities as matrices (and is what the Jacobian tests check).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.geometry import wrap_angle
+
+
+@dataclass(frozen=True)
+class Linearised:
+    """h(pose, lm) and its Jacobians at a linearisation point, per component (shape (...)).
+
+    zr, zb : predicted range [m] and bearing [rad] (eq. 4).
+    a, b, c, e : Hf = [[a, b], [c, e]] = d h / d lm;  Hv = [[-a, -b, 0], [-c, -e, -1]].
+    s00, s01, s11 : S = Hf P Hf^T + R (symmetric).
+    """
+
+    zr: np.ndarray
+    zb: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    e: np.ndarray
+    s00: np.ndarray
+    s01: np.ndarray
+    s11: np.ndarray
+
+
+def linearise(pose: np.ndarray, lm: np.ndarray, P: np.ndarray, R: np.ndarray) -> Linearised:
+    """Linearise at poses (..., 3) for landmarks (..., 2) with covariances P (..., 2, 2)."""
+    dx = lm[..., 0] - pose[..., 0]
+    dy = lm[..., 1] - pose[..., 1]
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    a, b, c, e = dx / d, dy / d, -dy / d2, dx / d2
+    p, q, r = P[..., 0, 0], P[..., 0, 1], P[..., 1, 1]
+    m00, m01 = a * p + b * q, a * q + b * r
+    m10, m11 = c * p + e * q, c * q + e * r
+    return Linearised(d, wrap_angle(np.arctan2(dy, dx) - pose[..., 2]), a, b, c, e,
+                      m00 * a + m01 * b + R[0, 0], m00 * c + m01 * e + R[0, 1], m10 * c + m11 * e + R[1, 1])
+
+
+def linearise_t(pose: np.ndarray, lm: np.ndarray, P: np.ndarray, R: np.ndarray) -> Linearised:
+    """``linearise`` with the particle axis last: pose (3, N), lm (2, N), P (2, 2, N)."""
+    dx, dy = lm[0] - pose[0], lm[1] - pose[1]
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    a, b, c, e = dx / d, dy / d, -dy / d2, dx / d2
+    p, q, r = P[0, 0], P[0, 1], P[1, 1]
+    m00, m01 = a * p + b * q, a * q + b * r
+    m10, m11 = c * p + e * q, c * q + e * r
+    return Linearised(d, wrap_angle(np.arctan2(dy, dx) - pose[2]), a, b, c, e,
+                      m00 * a + m01 * b + R[0, 0], m00 * c + m01 * e + R[0, 1], m10 * c + m11 * e + R[1, 1])
+
+
+def innovation(z: np.ndarray, lin: Linearised) -> tuple[np.ndarray, np.ndarray]:
+    """(range, bearing) innovation components of z (..., 2), the bearing wrapped."""
+    return z[..., 0] - lin.zr, wrap_angle(z[..., 1] - lin.zb)
+
+
+def log_likelihood(nu_r: np.ndarray, nu_b: np.ndarray, lin: Linearised) -> np.ndarray:
+    """log N(nu; 0, S) per component (...)."""
+    det = lin.s00 * lin.s11 - lin.s01 * lin.s01
+    m = (lin.s11 * nu_r * nu_r - 2.0 * lin.s01 * nu_r * nu_b + lin.s00 * nu_b * nu_b) / det
+    return -0.5 * m - 0.5 * np.log(det) - np.log(2.0 * np.pi)
+
+
+def pose_update(xv: np.ndarray, Pv: np.ndarray, lin: Linearised, nu_r: np.ndarray, nu_b: np.ndarray):
+    """One Kalman step of the pose proposal, component-first: xv (3, N), Pv (3, 3, N) -> refined.
+
+    G = Pv Hv^T (Hv Pv Hv^T + S)^-1;  xv += G nu;  Pv -= G Hv Pv  (Bailey's
+    sample_proposal.m in information form, rewritten by the matrix inversion lemma).
+    The particle axis is last so every product broadcasts over leading axes only.
+    """
+    h0 = -(Pv[:, 0] * lin.a + Pv[:, 1] * lin.b)  # (Pv Hv^T)[:, 0], (3, N)
+    h1 = -(Pv[:, 0] * lin.c + Pv[:, 1] * lin.e + Pv[:, 2])  # (Pv Hv^T)[:, 1]
+    t00 = lin.s00 - lin.a * h0[0] - lin.b * h0[1]
+    t01 = lin.s01 - lin.a * h1[0] - lin.b * h1[1]
+    t11 = lin.s11 - lin.c * h1[0] - lin.e * h1[1] - h1[2]
+    det = t00 * t11 - t01 * t01
+    i00, i01, i11 = t11 / det, -t01 / det, t00 / det
+    g0, g1 = h0 * i00 + h1 * i01, h0 * i01 + h1 * i11
+    xv = xv + g0 * nu_r + g1 * nu_b
+    Pv = Pv - (g0[:, None] * h0[None] + g1[:, None] * h1[None])
+    return xv, 0.5 * (Pv + Pv.transpose(1, 0, 2))
+
+
+def feature_update(mean: np.ndarray, P: np.ndarray, lin: Linearised, nu_r: np.ndarray, nu_b: np.ndarray):
+    """EKF update of landmarks mean (..., 2), P (..., 2, 2) at the linearisation (feature_update.m).
+
+    W = P Hf^T S^-1;  mean += W nu;  P -= W S W^T (= P - W Hf P, kept symmetric).
+    """
+    p, q, r = P[..., 0, 0], P[..., 0, 1], P[..., 1, 1]
+    k00, k01 = p * lin.a + q * lin.b, p * lin.c + q * lin.e  # P Hf^T
+    k10, k11 = q * lin.a + r * lin.b, q * lin.c + r * lin.e
+    det = lin.s00 * lin.s11 - lin.s01 * lin.s01
+    i00, i01, i11 = lin.s11 / det, -lin.s01 / det, lin.s00 / det
+    w00, w01 = k00 * i00 + k01 * i01, k00 * i01 + k01 * i11
+    w10, w11 = k10 * i00 + k11 * i01, k10 * i01 + k11 * i11
+    out_mean = np.stack([mean[..., 0] + w00 * nu_r + w01 * nu_b, mean[..., 1] + w10 * nu_r + w11 * nu_b], axis=-1)
+    out_P = np.empty_like(P)
+    out_P[..., 0, 0] = p - (w00 * k00 + w01 * k01)
+    out_P[..., 0, 1] = out_P[..., 1, 0] = q - 0.5 * (w00 * k10 + w01 * k11 + w10 * k00 + w11 * k01)
+    out_P[..., 1, 1] = r - (w10 * k10 + w11 * k11)
+    return out_mean, out_P
