@@ -16,7 +16,8 @@ from sim.params import Params
 from sim.world import World
 from swarm import fastslam2
 from swarm.filter import FastSLAM2
-from swarm.gauss import chol, log_gauss, log_gauss2
+from swarm import rangebearing as rb
+from swarm.gauss import chol3, log_gauss3
 from swarm.geometry import wrap_angle
 from swarm.motion import BicycleModel
 from swarm.particles import (EpochDraws, draw_epoch, init_particles, neff, resample,
@@ -232,37 +233,70 @@ def test_log_weights_normalised_and_resampling_only_below_threshold(monkeypatch)
 
 # ----------------------------------------------------------------------------- gauss helpers
 
-@pytest.mark.parametrize("d", [2, 3])
-def test_log_gauss_matches_scipy(d):
+def test_log_gauss3_matches_scipy():
     rng = np.random.default_rng(9)
-    P = random_spd(rng, (20,), d, 0.5)
-    v = rng.normal(size=(20, d))
-    want = [multivariate_normal(np.zeros(d), P[i]).logpdf(v[i]) for i in range(20)]
-    np.testing.assert_allclose(log_gauss(v, P), want, rtol=1e-10)
+    P = random_spd(rng, (20,), 3, 0.5)
+    v = rng.normal(size=(20, 3))
+    want = [multivariate_normal(np.zeros(3), P[i]).logpdf(v[i]) for i in range(20)]
+    np.testing.assert_allclose(log_gauss3(v, chol3(P)), want, rtol=1e-10)
 
 
-def test_log_gauss2_matches_scipy_over_leading_axes():
+def test_range_bearing_log_likelihood_matches_scipy_over_leading_axes():
     rng = np.random.default_rng(10)
-    S = random_spd(rng, (4, 5), 2, 0.2)
-    v = rng.normal(size=(4, 5, 2)) * 0.3
-    want = np.array([[multivariate_normal(np.zeros(2), S[i, j]).logpdf(v[i, j]) for j in range(5)]
-                     for i in range(4)])
-    np.testing.assert_allclose(log_gauss2(v, S), want, rtol=1e-10)
+    pose, lm = rng.normal(size=(4, 5, 3)), rng.normal(size=(4, 5, 2)) * 10
+    P = random_spd(rng, (4, 5), 2, 0.2)
+    R = np.diag([0.01, 3e-4])
+    lin = rb.linearise(pose, lm, P, R)
+    _, _, _, S = fastslam2.observation_model(pose, lm, P, R)
+    z = np.stack([lin.zr + 0.1, lin.zb - 0.02], axis=-1)
+    nu = rb.innovation(z, lin)
+    want = np.array([[multivariate_normal(np.zeros(2), S[i, j]).logpdf([nu[0][i, j], nu[1][i, j]])
+                      for j in range(5)] for i in range(4)])
+    np.testing.assert_allclose(rb.log_likelihood(*nu, lin), want, rtol=1e-10)
 
 
-def test_chol_is_cholesky_for_positive_definite():
+def test_component_updates_match_matrix_forms():
+    rng = np.random.default_rng(13)
+    n = 30
+    pose, lm = rng.normal(size=(n, 3)), rng.normal(size=(n, 2)) * 10
+    P, Pv = random_spd(rng, (n,), 2, 0.3), random_spd(rng, (n,), 3, 0.2)
+    R = np.diag([0.01, 3e-4])
+    z = np.array([8.0, 0.3])
+    lin = rb.linearise(pose, lm, P, R)
+    _, hv, hf, S = fastslam2.observation_model(pose, lm, P, R)
+    nu = rb.innovation(z, lin)
+    nu_vec = np.stack(nu, axis=-1)[:, :, None]
+    W = P @ np.swapaxes(hf, 1, 2) @ np.linalg.inv(S)  # Bailey's feature_update
+    mean, cov = rb.feature_update(lm, P, lin, *nu)
+    np.testing.assert_allclose(mean, lm + (W @ nu_vec)[:, :, 0], rtol=1e-10)
+    np.testing.assert_allclose(cov, P - W @ S @ np.swapaxes(W, 1, 2), rtol=1e-9, atol=1e-14)
+    info = np.linalg.inv(np.swapaxes(hv, 1, 2) @ np.linalg.inv(S) @ hv + np.linalg.inv(Pv))  # sample_proposal.m
+    xv_want = pose + (info @ np.swapaxes(hv, 1, 2) @ np.linalg.inv(S) @ nu_vec)[:, :, 0]
+    lin_t = rb.linearise_t(pose.T, lm.T, P.transpose(1, 2, 0), R)
+    xv, Pv_new = rb.pose_update(pose.T, Pv.transpose(1, 2, 0), lin_t, *rb.innovation(z, lin_t))
+    np.testing.assert_allclose(xv.T, xv_want, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(Pv_new.transpose(2, 0, 1), info, rtol=1e-8, atol=1e-14)
+
+
+def test_chol3_is_cholesky_for_positive_definite():
     rng = np.random.default_rng(11)
     P = random_spd(rng, (6,), 3)
-    np.testing.assert_allclose(chol(P), np.linalg.cholesky(P), rtol=1e-14)
+    L = np.zeros((6, 3, 3))
+    l00, l10, l20, l11, l21, l22 = chol3(P)
+    L[:, 0, 0], L[:, 1, 0], L[:, 2, 0], L[:, 1, 1], L[:, 2, 1], L[:, 2, 2] = l00, l10, l20, l11, l21, l22
+    np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=1e-12, atol=1e-15)
 
 
-def test_chol_fallback_on_nearly_singular_matrix():
+def test_chol3_repairs_only_the_nearly_singular_matrix():
     rng = np.random.default_rng(12)
     a = rng.normal(size=3)
     bad = np.outer(a, a) - 1e-17 * np.eye(3)  # rank one, numerically indefinite
     with pytest.raises(np.linalg.LinAlgError):
         np.linalg.cholesky(bad)
-    P = np.stack([bad, random_spd(rng, (), 3)])
-    L = chol(P)
-    assert np.all(np.isfinite(L))
-    np.testing.assert_allclose(L @ np.swapaxes(L, 1, 2), P, rtol=0, atol=1e-12 * np.trace(bad))
+    good = random_spd(rng, (), 3)
+    comps = chol3(np.stack([bad, good]))
+    assert all(np.all(np.isfinite(c)) for c in comps)
+    L = np.zeros((2, 3, 3))
+    L[:, 0, 0], L[:, 1, 0], L[:, 2, 0], L[:, 1, 1], L[:, 2, 1], L[:, 2, 2] = comps
+    np.testing.assert_allclose(L[1], np.linalg.cholesky(good), rtol=1e-12)  # untouched by the repair
+    np.testing.assert_allclose(L[0] @ L[0].T, bad, rtol=0, atol=1e-12 * np.trace(bad))
