@@ -64,6 +64,29 @@ def test_newton_is_accurate_where_plain_weiszfeld_crawls():
     assert it_fast.max() < it_slow.mean()
 
 
+def resampled_unions(rng, trials: int, b: int = 50, n: int = 100):
+    """FastSLAM-like unions of 2-5 robots' clouds whose particles copy a few ancestors."""
+    for _ in range(trials):
+        c = rng.integers(2, 6)
+        base = rng.normal(0, 0.5, (b, c, 1, 2)) + rng.uniform(0.01, 0.4, (b, c, 1, 1)) * rng.normal(
+            size=(b, c, n, 2))
+        ancestors = rng.integers(0, rng.integers(1, n + 1), (b, c, n))
+        x = np.take_along_axis(base, ancestors[..., None], axis=2).reshape(b, c * n, 2)
+        w = rng.dirichlet(np.ones(c), b)[:, :, None] * rng.dirichlet(np.ones(n), (b, c))
+        yield x + rng.uniform(-100, 100, (b, 1, 2)), w.reshape(b, c * n)
+
+
+def test_resampled_particle_clouds_converge_fast():
+    """Duplicates and side-by-side clouds: Newton must neither stall nor ping-pong."""
+    for x, w in resampled_unions(np.random.default_rng(7), 3):
+        ref, _ = geometric_median(x, w, tol=1e-12, max_iter=1000)
+        med, it = geometric_median(x, w, tol=1e-4)
+        f = lambda y: (w * np.linalg.norm(x - y[:, None, :], axis=2)).sum(1)  # noqa: E731
+        assert np.all(f(med) <= f(ref) * (1 + 1e-6))
+        assert np.max(np.linalg.norm(med - ref, axis=1)) < 1e-4
+        assert it.max() <= 25
+
+
 @pytest.mark.parametrize("newton", MODES)
 def test_identical_points(newton):
     p = np.array([3.25, -7.5])

@@ -18,10 +18,13 @@ above; in 2-D tr(H) = s, so when the points are spread along a line (two robots'
 side by side) one eigenvalue of H is tiny and Weiszfeld crawls along the flat valley:
 stopped by a 1e-4 m step it was measured up to 4 cm from the optimum. Off the data points
 each iteration therefore also forms the Newton point y + H^-1 R and takes it. If f went
-up at the next evaluation, that step is undone: first the data point the last accepted
-iterate was drawn to is tried (Newton's quadratic model fails at a median sitting on a
-data point, where Weiszfeld converges only linearly), then the Vardi-Zhang step, which
-always descends; so f decreases over accepted iterates and the fixed point is the same.
+up at the next evaluation, that step is undone: the data point the last accepted
+iterate was drawn to is tried once (Newton's quadratic model fails at a median sitting
+on a data point, where Weiszfeld converges only linearly), then the Newton step is
+backtracked (and later ones clipped to a trust radius), and last the Vardi-Zhang step,
+which always descends; f decreases over accepted iterates and the fixed point is the
+same. On FastSLAM-like unions (2-5 robots, resampled duplicate particles) this takes
+3-4 iterations on average and at most ~15, at tol = 1e-4 m.
 ``newton=False`` is plain Weiszfeld-Vardi-Zhang.
 
 The iteration itself is in ``swarm.fusion.weiszfeld`` (vectorised over sets; a set's

@@ -21,7 +21,8 @@ import numpy as np
 from swarm.fusion.baselines import best, gm, mean, robust
 from swarm.fusion.stack import Stack, fused_map, stack_maps
 from swarm.fusion.types import FusedMap, FusionParams, RobotMap
-from swarm.fusion.weiszfeld import Workspace, rowdot, weiszfeld
+from swarm.fusion.weiszfeld import rowdot, weiszfeld
+from swarm.fusion.workspace import Workspace
 
 Rule = Callable[[Sequence[RobotMap], FusionParams], FusedMap]
 
@@ -104,7 +105,7 @@ def mposterior_weights(stack: Stack, initial: np.ndarray,
         return weights, iterations
     px, py, _ = _centred_particles(stack, rows)
     own_w, seen = stack.particle_w[rows], stack.seen[rows]
-    workspace, wt, median = Workspace(*px.shape), np.empty(own_w.shape), None
+    workspace, wt, median = Workspace.reused(*px.shape), np.empty(own_w.shape), None
     for _ in range(params.R):
         np.multiply(weights[rows][:, :, None], own_w, out=wt)  # eq. 8
         if median is None or not params.warm_start:  # start at the weighted mean

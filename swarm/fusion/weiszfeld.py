@@ -3,18 +3,24 @@
 Works on prepared arrays: point coordinates as separate x and y planes (B, P), weights
 (B, P) (zeros = padding), float64. See ``swarm.fusion.median`` for the algorithm.
 
-Speed matters (five medians of 35 x 500 points per fusion round): the planes and the
-per-set state are compacted together as sets converge (converged sets stop changing),
-scratch buffers are allocated once (temporaries above 128 kB are mmap-ed afresh by
-malloc), dot products go through np.vecdot, and the per-step bookkeeping is kept
-to few numpy calls because call overhead, not arithmetic, dominates small batches.
+Each evaluation proposes a Newton step (clipped to a trust radius once one failed),
+else the Vardi-Zhang step. An evaluation that raised f undoes its step: after a Newton
+step the data point the accepted iterate is drawn to is tried once (a median sitting
+on a data point), then the Newton step from the accepted iterate is backtracked by 4x
+while it is longer than the Vardi-Zhang step, which is taken last (it always descends).
+
+Speed matters (five medians of 35 x 500 points per fusion round): buffers come from a
+``Workspace``, the sets still moving are compacted when half are done, dot products go
+through np.vecdot, and the per-step bookkeeping is kept to few numpy calls because call
+overhead, not arithmetic, dominates small batches.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from swarm.fusion.workspace import NEWTON, SNAP, VZ, WorkingSets, Workspace
+
 COINCIDE = 1e-12  # [m] distance at or below which the iterate sits on a data point
-VZ, NEWTON, SNAP = 0, 1, 2  # kind of step that produced an iterate
 
 
 def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -26,59 +32,7 @@ _VECDOT = getattr(np, "vecdot", None) or (lambda a, b: np.einsum("...p,...p->...
 _dot = rowdot
 
 
-class Workspace:
-    """Reusable float64 buffers for ``weiszfeld`` on up to ``sets`` sets of ``points``.
-
-    Fresh large arrays are slow here (malloc maps them anew and every first touch of a
-    page faults), so a caller running several medians of one size (the R reweighting
-    iterations of a fusion round) allocates one workspace and passes it to each.
-    planes : two (3, sets, points) copies of (px, py, w), ping-ponged on compaction;
-    scratch : (6, sets, points) working planes.
-    """
-
-    def __init__(self, sets: int, points: int):
-        self.planes = np.empty((2, 3, sets, points))
-        self.scratch = np.empty((6, sets, points))
-        self.ones = np.ones(points)
-
-    def fits(self, sets: int, points: int) -> bool:
-        """Whether B = sets point sets of P = points points fit."""
-        return self.planes.shape[2] >= sets and self.planes.shape[3] == points
-
-
-class _Work:
-    """The sets still iterating: their planes, iterates and safeguard state.
-
-    rows (m,) original set indices; y (m, 2) current iterates; best_f (m,) objective
-    at the last accepted iterate ``accepted`` (m, 2); fallback (m, 2) the Vardi-Zhang
-    point from it; kind (m,) how the current iterate was proposed.
-    """
-
-    def __init__(self, px, py, w, y: np.ndarray, ws: Workspace):
-        n = y.shape[0]
-        self.ws, self.side = ws, 0
-        ws.planes[0, 0, :n], ws.planes[0, 1, :n], ws.planes[0, 2, :n] = px, py, w
-        self.px, self.py, self.w = ws.planes[0, :, :n]
-        self.scratch, self.ones = list(ws.scratch[:, :n]), ws.ones
-        self.rows, self.y = np.arange(n), y.copy()
-        self.best_f = np.full(n, np.inf)
-        self.accepted, self.fallback = y.copy(), y.copy()
-        self.kind = np.full(n, VZ)
-
-    def keep(self, mask: np.ndarray) -> None:
-        """Drop the sets where mask (m,) is False (planes copied to the other buffer)."""
-        idx = np.flatnonzero(mask)
-        self.side = 1 - self.side
-        dest = self.ws.planes[self.side, :, : idx.size]
-        for plane, out in zip((self.px, self.py, self.w), dest):
-            np.take(plane, idx, axis=0, out=out)
-        self.px, self.py, self.w = dest
-        for name in ("rows", "y", "best_f", "accepted", "fallback", "kind"):
-            setattr(self, name, getattr(self, name)[idx])
-        self.scratch = [b[: idx.size] for b in self.scratch]
-
-
-def _evaluate(work: _Work):
+def _evaluate(work: WorkingSets):
     """Distances and Weiszfeld sums at the current iterates (eqs. 6-7).
 
     Returns f (m,) objective, s (m,) = sum w/d, pull R (m, 2) = sum (w/d)(x - y),
@@ -114,7 +68,7 @@ def _vardi_zhang(y: np.ndarray, s: np.ndarray, pull: np.ndarray, eta) -> np.ndar
     return y + np.where(moves, (1.0 - gamma) / np.where(s > 0, s, 1.0), 0.0)[:, None] * pull
 
 
-def _newton(work: _Work, s, pull, eta, planes) -> tuple[np.ndarray, np.ndarray]:
+def _newton(work: WorkingSets, s, pull, eta, planes) -> tuple[np.ndarray, np.ndarray]:
     """Newton point y + H^-1 R (m, 2) [m] and where it is usable (m,) bool.
 
     H = s I - sum_p (w_p / d_p^3) (x_p - y)(x_p - y)^T (the Hessian of eq. 6); usable
@@ -146,38 +100,52 @@ def _attractor(px: np.ndarray, py: np.ndarray, w: np.ndarray, y: np.ndarray) -> 
     return np.stack((px[rows, k], py[rows, k]), axis=1)
 
 
-def _undo(work: _Work, uphill: np.ndarray, proposal: np.ndarray, kind: np.ndarray) -> None:
-    """Replace the proposals of sets whose current iterate raised f (in place).
-
-    After an uphill Newton step try the data point the accepted iterate is drawn to
-    (the Newton model fails near a median sitting on a data point); after an uphill
-    try of that point, the Vardi-Zhang step from the accepted iterate (always descends).
-    """
+def _undo(work: WorkingSets, uphill: np.ndarray, proposal: np.ndarray, kind: np.ndarray) -> None:
+    """Replace the proposals of the sets whose current iterate raised f (in place):
+    snap to the attracting data point once, else backtrack the Newton step 4x (and set
+    the trust radius to it) while longer than the Vardi-Zhang step, else take that."""
     rows = np.flatnonzero(uphill)
-    after_newton = work.kind[rows] == NEWTON
-    snap = _attractor(work.px[rows], work.py[rows], work.w[rows], work.accepted[rows])
-    proposal[rows] = np.where(after_newton[:, None], snap, work.fallback[rows])
-    kind[rows] = np.where(after_newton, SNAP, VZ)
+    acc, dirn, was = work.accepted[rows], work.direction[rows], work.kind[rows]
+    failed, dir_len = np.hypot(*(work.y[rows] - acc).T), np.hypot(*dirn.T)
+    vz_len = np.hypot(*(work.fallback[rows] - acc).T)
+    attractor = _attractor(work.px[rows], work.py[rows], work.w[rows], acc)
+    snap = (was == NEWTON) & ~work.snap_tried[rows] & (np.hypot(*(attractor - acc).T) < failed)
+    shrink = np.where(was == SNAP, dir_len, failed) / 4.0  # backtrack the Newton step
+    back = (was != VZ) & ~snap & (shrink > vz_len) & (dir_len > 0.0)
+    work.trust[rows] = np.where(was != VZ, shrink, work.trust[rows])
+    work.trusting = True
+    target = acc + dirn * (shrink / np.where(dir_len > 0.0, dir_len, 1.0))[:, None]
+    proposal[rows] = np.where(snap[:, None], attractor,
+                              np.where(back[:, None], target, work.fallback[rows]))
+    kind[rows] = np.where(snap, SNAP, np.where(back, NEWTON, VZ))
+    work.snap_tried[rows] |= snap
 
 
-def _step(work: _Work, newton: bool) -> np.ndarray:
+def _clip(y: np.ndarray, y_newton: np.ndarray, trust: np.ndarray) -> np.ndarray:
+    """Newton points pulled back to within the trust radius (m,) [m] of y, (m, 2)."""
+    step = y_newton - y
+    length = np.maximum(np.hypot(step[:, 0], step[:, 1]), COINCIDE)
+    return y + step * np.minimum(1.0, trust / length)[:, None]
+
+
+def _step(work: WorkingSets, newton: bool) -> np.ndarray:
     """Evaluate the current iterates, update the safeguard, return the next (m, 2) [m]."""
     f, s, pull, eta, planes = _evaluate(work)
     y_vz = _vardi_zhang(work.y, s, pull, eta)
     if newton:
         y_newton, ok = _newton(work, s, pull, eta, planes)
-        kind = np.where(ok, NEWTON, VZ)
+        if work.trusting:
+            y_newton = _clip(work.y, y_newton, work.trust)
         proposal = y_newton if ok.all() else np.where(ok[:, None], y_newton, y_vz)
     else:
-        proposal, kind = y_vz.copy(), np.zeros(f.shape[0], dtype=np.int64)
+        proposal, ok = y_vz.copy(), np.zeros(f.shape[0], dtype=bool)
+    kind = np.where(ok, NEWTON, VZ)
     uphill = f > work.best_f * (1.0 + 1e-12)  # above rounding noise
     if uphill.any():
+        work.accept(np.flatnonzero(~uphill), f, y_vz, proposal, ok)
         _undo(work, uphill, proposal, kind)
-        fine = ~uphill
-        work.best_f[fine], work.accepted[fine] = f[fine], work.y[fine]
-        work.fallback[fine] = y_vz[fine]
     else:
-        work.best_f, work.accepted, work.fallback = f, work.y, y_vz
+        work.accept(None, f, y_vz, proposal, ok)
     work.kind = kind
     return proposal
 
@@ -201,7 +169,7 @@ def weiszfeld(px: np.ndarray, py: np.ndarray, w: np.ndarray, start: np.ndarray,
         return medians, iterations
     if workspace is None or not workspace.fits(*px.shape):
         workspace = Workspace(*px.shape)
-    work = _Work(px, py, w, medians, workspace)
+    work = WorkingSets(px, py, w, medians, workspace)
     live = np.ones(medians.shape[0], dtype=bool)  # converged sets ride along until
     for k in range(1, max_iter + 1):              # half the working rows are done
         proposal = _step(work, newton)
