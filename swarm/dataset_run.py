@@ -57,7 +57,7 @@ def coalesce(frames, max_dt: float = MAX_MERGED_DT) -> Iterator[Frame]:
                                     or pending.dt + f.dt > max_dt):
             yield pending
             pending = None
-        pending = f if pending is None else dataclasses.replace(f, dt=pending.dt + f.dt)
+        pending = f if pending is None else Frame(f.robot, f.step, f.t, pending.dt + f.dt, f.control, f.observed, f.z, f.ids)
         if f.observed:
             yield pending
             pending = None
@@ -67,7 +67,7 @@ def coalesce(frames, max_dt: float = MAX_MERGED_DT) -> Iterator[Frame]:
 
 def _restepped(rid: str, replay) -> Iterator[tuple[float, str, Frame]]:
     for f in coalesce(replay):
-        yield f.t, rid, dataclasses.replace(f, step=max(1, int(round(f.t / TICK))))
+        yield f.t, rid, Frame(f.robot, max(1, int(round(f.t / TICK))), f.t, f.dt, f.control, f.observed, f.z, f.ids)
 
 
 def _merged(replays: dict) -> list:
@@ -78,7 +78,7 @@ def _merged(replays: dict) -> list:
 
 def simulate_dataset(folder: str | Path, methods: Sequence[str] = (), fusion: FusionParams = FusionParams(),
                      robots: Sequence[str] | None = None, t_end: float | None = None,
-                     params: Params = MRCLAM_PARAMS, fuse_every_s: float = 1.0, seed: int = 1,
+                     params: Params = MRCLAM_PARAMS, fuse_every_s: float = 2.0, seed: int = 1,
                      progress: Callable[[int], None] | None = None) -> RunResult:
     """Replay an MRCLAM run folder; dataset counts go to ``RunResult.extra["dataset"]``.
 

@@ -17,7 +17,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/simulate", help="output directory (default out/simulate)")
     p.add_argument("--fusion", default="all",
                    help="comma-separated fusion methods (mp,tmp,mean,best,gm,robust), 'all' or 'none'")
-    p.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds (default: scenario's, 40)")
+    p.add_argument("--fuse-every", type=int, default=None,
+                   help="steps between fusion rounds (default: scenario's, 40; datasets: 0.025 s ticks, default 80 = 2 s)")
     p.add_argument("--association", choices=("id", "nn"), default="id", help="cross-robot landmark association")
     p.add_argument("--steps", type=int, default=None, help="override the scenario's step count")
     p.add_argument("--dataset", default=None, metavar="mrclam:DIR",
@@ -105,15 +106,16 @@ def parse_dataset(text: str) -> str:
 
 def run_dataset(args):
     """Replay the dataset of ``--dataset``; returns (RunResult, wall seconds)."""
-    from swarm.dataset_run import simulate_dataset
+    from swarm.dataset_run import TICK, simulate_dataset
 
     folder = parse_dataset(args.dataset)
+    extra = {} if args.fuse_every is None else {"fuse_every_s": args.fuse_every * TICK}
     robots = [r.strip() for r in args.robots.split(",")] if args.robots else None
     methods = parse_methods(args.fusion, robots is not None and len(robots) < 2)
     t0 = time.perf_counter()
     with progress_bar(100, f"replay {folder}", args.progress) as update:
         res = simulate_dataset(folder, methods, robots=robots, t_end=args.duration, seed=args.seed,
-                               progress=update)
+                               progress=update, **extra)
     return res, time.perf_counter() - t0
 
 

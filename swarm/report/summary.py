@@ -27,11 +27,13 @@ def _method_block(curves: dict[str, list[dict]]) -> dict:
     return out
 
 
-def _curve(curves: dict[str, list[dict]], key: str) -> list[float]:
+def _curve(curves: dict[str, list[dict]], key: str) -> list[float | None]:
+    """Mean over robots at each recorded step (None where no robot knew a landmark)."""
     rows = np.array([[c[key] for c in series] for series in curves.values()], dtype=float)
-    with np.errstate(all="ignore"):
-        return [None if not np.isfinite(v) else round(float(v), 6) for v in np.nanmean(rows, axis=0)] \
-            if np.isfinite(rows).any() else [None] * rows.shape[1]
+    ok = np.isfinite(rows)
+    count = ok.sum(axis=0)
+    total = np.where(ok, rows, 0.0).sum(axis=0)
+    return [round(float(t / n), 6) if n else None for t, n in zip(total, count)]
 
 
 def _post_rendezvous(res: RunResult, curves: dict[str, list[dict]]) -> float:
