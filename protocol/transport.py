@@ -60,6 +60,9 @@ class ZenohOptions:
     lease_ms: int = 2000
     config_file: str | None = None
     open_timeout_ms: int = 1000
+    secure_dir: str | None = None  # `cslam certs` directory: TLS + mTLS, user/password, ACL
+    secure_node: str = "cli"  # whose material to use there: a robot id, "world" or "cli"
+    secure_swarm: str = "cslam"  # swarm the access-control policy is written for
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -88,6 +91,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    help="multicast scouting group address:port")
     g.add_argument("--lease-ms", type=int, default=2000,
                    help="link lease in ms: a hung peer is seen gone after about this long")
+    g.add_argument("--secure", metavar="DIR", default=None,
+                   help="secure the session with the `cslam certs DIR` material: TLS with mutual "
+                        "authentication, user/password, access control (endpoints must be tls/HOST:PORT)")
 
 
 def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
@@ -101,7 +107,18 @@ def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
         multicast_address=ns.multicast_address,
         lease_ms=ns.lease_ms,
         config_file=ns.zenoh_config,
+        secure_dir=getattr(ns, "secure", None),
+        secure_node=_secure_node(ns),
+        secure_swarm=getattr(ns, "swarm", None) or "cslam",
     )
+
+
+def _secure_node(ns: argparse.Namespace) -> str:
+    """Whose key material a `--secure` process uses: `cslam robot --id R` is R, `cslam world` is world."""
+    command = getattr(ns, "command", None)
+    if command == "robot" and getattr(ns, "id", None):
+        return ns.id
+    return "world" if command == "world" else "cli"
 
 
 def build_config(opts: ZenohOptions) -> zenoh.Config:
@@ -122,7 +139,22 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
     fill("transport/link/tx/keep_alive", _KEEP_ALIVE_PER_LEASE)
     if opts.mode == "client":
         fill("transport/unicast/open_timeout", opts.open_timeout_ms)
+    if opts.secure_dir is not None:
+        _apply_security(opts, force)
     return cfg
+
+
+def _apply_security(opts: ZenohOptions, force: _Inserter) -> None:
+    """`--secure DIR`: the keys of `protocol.security.secure_config` always win."""
+    from protocol.security import SecurityError, check_endpoints, secure_config
+
+    try:
+        check_endpoints([*opts.connect, *opts.listen])
+        insertions = secure_config(opts.secure_dir, opts.secure_node, opts.secure_swarm)
+    except SecurityError as exc:
+        raise TransportError(str(exc)) from exc
+    for key, value in insertions.items():
+        force(key, value)
 
 
 def _apply_scouting(opts: ZenohOptions, force: _Inserter, fill: _Inserter) -> None:
