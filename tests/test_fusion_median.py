@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from swarm.fusion.median import geometric_median, weighted_mean, weiszfeld_weights
+from swarm.fusion.median import (SMALL_SET, geometric_median, vertex_medians, weighted_mean,
+                                 weiszfeld_weights)
 
 MODES = [pytest.param(True, id="newton"), pytest.param(False, id="plain")]
 
@@ -114,8 +115,8 @@ def test_collinear_points_give_the_weighted_1d_median(newton):
 def test_start_on_the_heavy_data_point_that_is_the_median(newton):
     """Iterate exactly on a data point: plain Weiszfeld divides by zero there."""
     rng = np.random.default_rng(15)
-    x = rng.normal(0.0, 2.0, (4, 12, 2))
-    w = rng.uniform(0.1, 1.0, (4, 12))
+    x = rng.normal(0.0, 2.0, (4, SMALL_SET + 4, 2))  # large enough to iterate
+    w = rng.uniform(0.1, 1.0, (4, SMALL_SET + 4))
     w[:, 0] = w[:, 1:].sum(1) * 1.2  # heavier than all others: x_0 is the median
     med, it = geometric_median(x, w, start=x[:, 0], newton=newton)
     np.testing.assert_allclose(med, x[:, 0], rtol=0, atol=1e-12)  # up to centring rounding
@@ -138,11 +139,16 @@ def test_start_on_a_light_data_point_moves_off_it(newton):
 @pytest.mark.parametrize("newton", MODES)
 def test_weighted_mean_exactly_on_a_data_point(newton):
     """Symmetric cross with a light centre point: the mean is the centre, the median too."""
-    x = np.array([[[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 2.0], [0.0, -2.0]]])
-    w = np.array([[0.01, 1.0, 1.0, 1.0, 1.0]])
+    x = np.zeros((1, SMALL_SET + 1, 2))  # zero-weight padding: the iteration path
+    x[0, :5] = [[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 2.0], [0.0, -2.0]]
+    w = np.zeros((1, SMALL_SET + 1))
+    w[0, :5] = [0.01, 1.0, 1.0, 1.0, 1.0]
     med, it = geometric_median(x, w, newton=newton)
     np.testing.assert_array_equal(med, [[0.0, 0.0]])
     assert it[0] == 1
+    small, it_small = geometric_median(x[:, :5], w[:, :5], newton=newton)  # vertex test
+    np.testing.assert_array_equal(small, [[0.0, 0.0]])
+    assert it_small[0] == 0
 
 
 @pytest.mark.parametrize("newton", MODES)
@@ -160,10 +166,14 @@ def test_batch_equals_loop_of_single_sets(newton):
     rng = np.random.default_rng(18)
     x, w, sizes = random_batch(rng, 30, 60)
     med, it = geometric_median(x, w, newton=newton)
+    tight, _ = geometric_median(x, w, tol=1e-10, max_iter=5000, newton=newton)
     for b, n in enumerate(sizes):
-        single, it1 = geometric_median(x[b:b + 1, :n], w[b:b + 1, :n], newton=newton)
+        single, it1 = geometric_median(x[b:b + 1], w[b:b + 1], newton=newton)  # same padding
         np.testing.assert_allclose(med[b], single[0], rtol=0, atol=1e-9)
         assert abs(int(it[b]) - int(it1[0])) <= 1
+        bare, _ = geometric_median(x[b:b + 1, :n], w[b:b + 1, :n], tol=1e-10, max_iter=5000,
+                                   newton=newton)  # unpadded (small ones: vertex test)
+        np.testing.assert_allclose(tight[b], bare[0], rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize("newton", MODES)
@@ -187,6 +197,24 @@ def test_iteration_cap_returns_a_descent_point():
         assert np.all(it == 2)
         for b in range(10):
             assert objective(med[b], x[b], w[b]) <= objective(mean[b], x[b], w[b])
+
+
+def test_vertex_medians_find_exactly_the_data_point_medians():
+    rng = np.random.default_rng(23)
+    x = rng.normal(0.0, 1.0, (200, 5, 2))
+    w = rng.uniform(0.1, 1.0, (200, 5))
+    w[:50, 2] = 4.5  # heavier than the rest together: x_2 is the median
+    x[50:60, 3] = x[50:60, 1]  # duplicates pool their weight
+    found, point = vertex_medians(x, w)
+    iterated, _ = geometric_median(np.pad(x, ((0, 0), (0, SMALL_SET), (0, 0))),
+                                   np.pad(w, ((0, 0), (0, SMALL_SET))), tol=1e-10, max_iter=5000)
+    on_point = np.min(np.linalg.norm(x - iterated[:, None], axis=2), axis=1) < 1e-6
+    assert found[:50].all() and 50 < found.sum() < 200
+    np.testing.assert_array_equal(found, on_point)
+    np.testing.assert_allclose(point[found], iterated[found], atol=1e-6)
+    med, it = geometric_median(x, w, tol=1e-10, max_iter=5000)
+    np.testing.assert_array_equal(it[found], 0)
+    np.testing.assert_allclose(med, iterated, atol=1e-6)
 
 
 def test_weiszfeld_weights_reproduce_the_median():

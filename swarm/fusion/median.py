@@ -37,7 +37,10 @@ import numpy as np
 
 from swarm.fusion.weiszfeld import COINCIDE, weiszfeld
 
-__all__ = ["COINCIDE", "geometric_median", "weighted_mean", "weiszfeld", "weiszfeld_weights"]
+__all__ = ["COINCIDE", "geometric_median", "vertex_medians", "weighted_mean", "weiszfeld",
+           "weiszfeld_weights"]
+
+SMALL_SET = 16  # sets of at most this many points get the exact vertex test first
 
 
 def _check(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -60,6 +63,25 @@ def weighted_mean(points: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.einsum("bp,bpk->bk", w, x)
 
 
+def vertex_medians(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which sets have their median on a data point, and that point (O(P^2) per set).
+
+    x_p is a median iff the pull of the other points |sum_{q: x_q != x_p} w_q u_pq|
+    (u_pq the unit vector from x_p to x_q) is at most the weight sitting on x_p
+    (the Vardi-Zhang optimality condition). x : (B, P, 2) [m]; w : (B, P) >= 0.
+    Returns (found (B,) bool, point (B, 2) [m], the first optimal point, else 0).
+    """
+    diff = x[:, None, :, :] - x[:, :, None, :]  # [b, p, q] = x_q - x_p
+    dist = np.linalg.norm(diff, axis=3)
+    apart = dist > COINCIDE
+    unit = diff / np.where(apart, dist, 1.0)[..., None] * apart[..., None]
+    pull = np.linalg.norm(np.einsum("bq,bpqk->bpk", w, unit), axis=2)
+    on_p = np.einsum("bq,bpq->bp", w, ~apart)  # weight sitting on x_p (duplicates too)
+    optimal = (w > 0) & (pull <= on_p)
+    first = np.argmax(optimal, axis=1)
+    return optimal.any(axis=1), x[np.arange(x.shape[0]), first]
+
+
 def geometric_median(points: np.ndarray, weights: np.ndarray, tol: float = 1e-4,
                      max_iter: int = 100, start: np.ndarray | None = None,
                      newton: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -69,15 +91,25 @@ def geometric_median(points: np.ndarray, weights: np.ndarray, tol: float = 1e-4,
     a positive total). tol : stop a set once its iterate moves less than tol [m].
     max_iter : iteration cap. start : (B, 2) initial iterates [m]; default the
     weighted mean. newton : Newton-accelerated (default) or plain Vardi-Zhang steps.
+    Sets of at most SMALL_SET points whose median is a data point (common for a few
+    robots' local estimates, where Weiszfeld converges only linearly) are answered
+    exactly by ``vertex_medians`` with 0 iterations.
     Returns (medians (B, 2) [m], iterations (B,) int64: steps taken per set).
     """
     x, w = _check(points, weights)
     centre = np.einsum("bp,bpk->bk", w, x)  # the weighted mean, also the default start
     y0 = centre if start is None else np.asarray(start, dtype=float)
-    px = x[..., 0] - centre[:, :1]  # centred: the sums lose no digits to the offset
-    py = x[..., 1] - centre[:, 1:]
-    y, iterations = weiszfeld(px, py, w, y0 - centre, tol, max_iter, newton)
-    return y + centre, iterations
+    found = np.zeros(x.shape[0], dtype=bool)
+    medians, iterations = np.empty_like(centre), np.zeros(x.shape[0], dtype=np.int64)
+    if x.shape[1] <= SMALL_SET:
+        found, medians = vertex_medians(x, w)
+    rest = np.flatnonzero(~found)
+    px = x[rest, :, 0] - centre[rest, :1]  # centred: the sums lose no digits to the offset
+    py = x[rest, :, 1] - centre[rest, 1:]
+    y, iterations[rest] = weiszfeld(px, py, w[rest], y0[rest] - centre[rest], tol, max_iter,
+                                    newton)
+    medians[rest] = y + centre[rest]
+    return medians, iterations
 
 
 def weiszfeld_weights(points: np.ndarray, weights: np.ndarray,
