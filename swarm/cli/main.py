@@ -9,9 +9,10 @@ import argparse
 import sys
 
 from swarm.cli import experiment, robot, simulate, status, up, world
+from swarm.cli import certs
 from swarm.cli.errors import UsageError
 
-COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status, "world": world, "robot": robot, "up": up}
+COMMANDS = {"simulate": simulate, "experiment": experiment, "status": status, "world": world, "robot": robot, "up": up, "certs": certs}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,69 @@
+"""``cslam certs DIR``: key material for a secured swarm (``--secure DIR`` on every node).
+
+Writes a CA, one certificate + key per node (each robot, ``world`` and ``cli``; the
+common name is the node name, the subject alternative names ``localhost``,
+``127.0.0.1`` and any ``--host``), per-node user/password files, the user/password
+dictionary and the access-control policy (see ``protocol.security``). Keys,
+credentials and the dictionary are mode 0600. Refuses to overwrite existing material
+unless ``--force``. Prints one JSON line naming the directory, swarm and nodes.
+
+The robots come from ``--robots r1,r2,...`` or the robots of ``--scenario``
+(default the ``cslam world`` default scenario). Then run, for example::
+
+    cslam world --secure DIR -l tls/127.0.0.1:7447 --no-multicast-scouting
+    cslam robot --id r1 --secure DIR -e tls/127.0.0.1:7447 -l tls/127.0.0.1:7448 ...
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+DEFAULT_SCENARIO = "paper-square"
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    """Register the subcommand."""
+    p = sub.add_parser("certs", help="make TLS certificates, passwords and the access policy for --secure")
+    p.add_argument("dir", metavar="DIR", help="directory to write the material to")
+    who = p.add_mutually_exclusive_group()
+    who.add_argument("--robots", default=None, help="comma-separated robot ids (default: the scenario's)")
+    who.add_argument("--scenario", default=None,
+                     help=f"take the robot ids of this built-in scenario or JSON file (default {DEFAULT_SCENARIO})")
+    p.add_argument("--swarm", default="cslam", help="swarm the access policy is written for (default cslam)")
+    p.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
+                   help="extra subject alternative name for every certificate (repeatable)")
+    p.add_argument("--force", action="store_true", help="overwrite existing material")
+    p.set_defaults(run=run)
+    return p
+
+
+def robot_ids(args) -> list[str]:
+    """Robot ids from ``--robots`` or the scenario's (UsageError on an empty list)."""
+    from swarm.cli.errors import UsageError
+
+    if args.robots is not None:
+        ids = [r.strip() for r in args.robots.split(",") if r.strip()]
+        if not ids:
+            raise UsageError("--robots needs at least one robot id")
+        return ids
+    from sim.builtins import resolve
+
+    return resolve(args.scenario or DEFAULT_SCENARIO).robot_ids()
+
+
+def run(args) -> int:
+    """Write the material; 0 on success (bad input raises UsageError: exit code 2)."""
+    from protocol.keys import BadName
+    from protocol.security import SecurityError, make_material
+    from swarm.cli.errors import UsageError
+
+    try:
+        manifest = make_material(args.dir, robot_ids(args), swarm=args.swarm, hosts=args.host,
+                                 force=args.force)
+    except (SecurityError, BadName) as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot write {args.dir}: {exc.strerror or exc}") from None
+    print(json.dumps({"dir": args.dir, "swarm": manifest["swarm"], "nodes": manifest["nodes"],
+                      "hosts": manifest["hosts"]}))
+    return 0
