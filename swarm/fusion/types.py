@@ -95,8 +95,9 @@ class FusionParams:
         ``first_seen`` counts something else.
     tol : Weiszfeld stopping tolerance [m] (step length); max_iter : its cap.
     newton : Newton-accelerated Weiszfeld (see ``swarm.fusion.median``): the same
-        median, 3-5 instead of 10-100 iterations, and far closer to the optimum at the
-        same tol when two robots' clouds sit side by side. False = plain Weiszfeld.
+        median in ~3-4 iterations (at most ~15 measured) instead of 10-100, and far
+        closer to the optimum at the same tol when two robots' clouds sit side by
+        side (plain Weiszfeld stopped 4 cm off there). False = plain Weiszfeld.
     warm_start : start each reweighting iteration's median from the previous median
         instead of the weighted mean (same answer within tol, fewer iterations).
     distance_floor : guard on D [m] (a robot whose particles all sit on O).
