@@ -80,6 +80,8 @@ class RobotResult(Message):
     final_fused_xy: _arr("float64", "Z", 2)
     final_fused_weights: _arr("float64", "Z", "C")
     final_fused_iterations: _arr("int64", "Z")
+    #: peer -> first step at which this robot fused a map of it sharing a landmark with its own
+    first_fused: dict[Name, Uint] = Field(default_factory=dict)
 
     def _bound(self) -> dict[str, int]:
         return {"F": len(self.methods), "C": len(self.final_robots)}

@@ -4,6 +4,17 @@ Frames go out on a reliable, blocking publisher per robot (never dropped, in ord
 are kept in memory for the frame-archive queryable. Pace: ``factor`` times realtime, or
 lockstep (``factor`` None: step k+1 only after every live robot's StepDone(k)). Zenoh
 callbacks only enqueue; the main loop steps and the service thread answers queries.
+
+A robot whose liveliness token goes (killed, or frozen past the lease) is no longer
+waited for in lockstep; when it comes back the world waits for its acks again, while it
+catches up from the archive. With a comm range the world publishes the ``CommGraph``
+of the true poses every step, before that step's frames.
+
+Restart (``resume``): the world is deterministic for a scenario and seed, so a new world
+re-derives everything by re-simulating. Once the robots are alive it asks their status,
+re-simulates (archiving, not publishing) up to the furthest robot's step, counts every
+robot as having acked its own step, and goes on from there; robots behind it fetch the
+steps they miss from the archive.
 """
 from __future__ import annotations
 
@@ -21,7 +32,7 @@ from protocol import keys
 from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
-from protocol.messages import GroundTruth, SensorFrame, Status, StepDone
+from protocol.messages import CommGraph, GroundTruth, SensorFrame, Status, StepDone
 from protocol.results import TruthLog, truth_log
 from sim.scenario import Scenario
 from sim.world import World
@@ -38,6 +49,8 @@ class WorldConfig:
     wait_robots_s: float = 30.0
     step_timeout_s: float = 60.0
     linger_s: float = 10.0
+    resume: bool = False
+    resume_wait_s: float = 10.0
 
 
 class WorldNode:
@@ -58,6 +71,7 @@ class WorldNode:
         self.done = False
         self.admission = Admission(cfg.swarm)
         self.t_start: float | None = None
+        self.resumed_from: int | None = None
 
     def run(self) -> int:
         """Wait for the robots, step to the end, linger; 1 if the robots never all came."""
@@ -68,6 +82,8 @@ class WorldNode:
             if not self._wait(lambda: self.alive >= set(self.ids), self.cfg.wait_robots_s):
                 self._log(f"robots alive {sorted(self.alive)} of {self.ids} after {self.cfg.wait_robots_s:g} s")
                 return 1
+            if self.cfg.resume:
+                self._fast_forward(self._robot_steps())
             self._run_steps()
             self.done = True
             self._wait(lambda: not self.alive, self.cfg.linger_s)
@@ -92,20 +108,69 @@ class WorldNode:
             decl.append(s.declare_queryable(keys.frame_archive(sw, r), lambda x, r=r: qq.put(("archive", r, x))))
         for name, key in (("truth", keys.truth(sw)), ("status", keys.world_status(sw)), ("log", truth_log(sw))):
             decl.append(s.declare_queryable(key, lambda x, n=name: qq.put((n, None, x))))
+        if self.cfg.scenario.comm_range is not None:
+            self.graph_pub = s.declare_publisher(keys.comm_graph(sw), reliability=zenoh.Reliability.RELIABLE,
+                                                 congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 priority=zenoh.Priority.DATA_HIGH)
+            decl.append(self.graph_pub)
         decl.append(s.liveliness().declare_token(keys.world_alive(sw)))
         return decl
 
+    def _robot_steps(self) -> dict[str, int]:
+        """Each live robot's step, from its Status (asked until all live robots answered)."""
+        from swarm.node.collect import query
+
+        got: dict[str, int] = {}
+        deadline = time.monotonic() + self.cfg.resume_wait_s
+        while time.monotonic() < deadline and not self.stop.is_set():
+            for st in query(self.session, keys.status_all(self.cfg.swarm), Status, timeout=1.0):
+                if st.role == "robot" and st.id in self.acked:
+                    got[st.id] = st.step
+            self._wait(lambda: False, 0.05)
+            if set(got) >= self.alive:
+                break
+        if set(got) < self.alive:
+            self._log(f"resume: no status from {sorted(self.alive - set(got))}")
+        return got
+
+    def _fast_forward(self, robot_steps: dict[str, int]) -> None:
+        """Re-simulate (archive only) up to the furthest robot's step; count their acks."""
+        target = min(max(robot_steps.values(), default=0), self.cfg.scenario.steps)
+        while self.world.step < target:
+            self._advance(publish=False)
+        for r, k in robot_steps.items():
+            self.acked[r] = max(self.acked[r], k)
+        self.resumed_from = target
+        self._log(f"resumed: re-simulated {target} steps (robots at {robot_steps})")
+
+    def _advance(self, publish: bool) -> int:
+        """One world step: truth, CommGraph, frames into the archive (and out, if ``publish``)."""
+        frames = self.world.advance()
+        k = self.world.step
+        self.traj[:, k] = [self.world.poses[r] for r in self.ids]
+        if publish and self.cfg.scenario.comm_range is not None:
+            self.graph_pub.put(encode(self._graph(k)))
+        for r in self.ids:
+            payload = encode(SensorFrame.from_frame(frames[r]))
+            self.archive[r].append(payload)
+            if publish:
+                self.pubs[r].put(payload)
+        return k
+
+    def _graph(self, k: int) -> CommGraph:
+        """Pairs of robots within comm_range of each other at step k (true poses, as in-process)."""
+        from swarm.cooperation import in_range
+
+        pairs = in_range(dict(zip(self.ids, self.traj[:, k])), self.cfg.scenario.comm_range)
+        return CommGraph(step=k, edges=[[a, b] for a, b in sorted(pairs) if a < b])
+
     def _run_steps(self) -> None:
         p, steps = self.cfg.scenario.params, self.cfg.scenario.steps
-        self.t_start = t0 = time.monotonic()
+        k0 = self.world.step
+        self.t_start = time.monotonic()
+        t0 = self.t_start - (k0 * p.dt / self.cfg.factor if self.cfg.factor else 0.0)
         while not self.world.done() and not self.stop.is_set():
-            frames = self.world.advance()
-            k = self.world.step
-            self.traj[:, k] = [self.world.poses[r] for r in self.ids]
-            for r in self.ids:
-                payload = encode(SensorFrame.from_frame(frames[r]))
-                self.archive[r].append(payload)
-                self.pubs[r].put(payload)
+            k = self._advance(publish=True)
             if self.cfg.factor is None:
                 if not self._wait(lambda: all(self.acked[r] >= k for r in self.alive), self.cfg.step_timeout_s):
                     self._log(f"step {k}: no StepDone from {sorted(r for r in self.alive if self.acked[r] < k)} "
@@ -175,6 +240,7 @@ class WorldNode:
             wall = time.monotonic() - self.t_start if self.t_start else 0.0
             msg = Status(role="world", id="world", pid=os.getpid(), step=k, peers_alive=sorted(self.alive),
                          extra={"steps": self.cfg.scenario.steps, "done": self.done, "wall_s": round(wall, 3),
+                                "resumed_from": self.resumed_from,
                                 "pace": "lockstep" if self.cfg.factor is None else self.cfg.factor})
         return [(keys.truth(sw) if kind == "truth" else keys.world_status(sw), encode(msg))]
 

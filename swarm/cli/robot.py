@@ -1,4 +1,25 @@
-"""``cslam robot``: one robot process of the swarm (FastSLAM 2.0, map exchange, fusion)."""
+"""``cslam robot``: one robot process of the swarm (FastSLAM 2.0, map exchange, fusion).
+
+Failure handling (see also ``swarm.node.robot``):
+
+- **Peer loss.** A peer's liveliness token goes within milliseconds of a SIGKILL or a
+  clean exit, and after the link lease (``--lease-ms``, 2000 ms by default; every node
+  needs it) when the peer hangs (SIGSTOP) or its link is cut. The peer is then listed in
+  the status' ``extra.lost``, leaves ``peers_alive``, and its ``peer_map_age_s`` keeps
+  growing. Its last map is still fused until ``--peer-ttl`` seconds after it was received
+  (default 10), then it is left out. In lockstep a lost peer is never waited for.
+- **Restart.** With ``--state-dir`` the robot checkpoints atomically every
+  ``--checkpoint-every`` steps and on SIGTERM/SIGINT. ``--resume`` restores the checkpoint,
+  asks the world's archive for every frame after it, replays them in order (same rng
+  state, same frames: the same local map bit for bit) and rejoins; its map seq continues
+  from the checkpoint and peers reset its seq history when its token reappears.
+- **World loss.** The robot keeps its maps and answers status/result queries (status
+  ``extra.world_alive`` false) and goes on when a world comes back (``cslam world --resume``).
+  It gives up with exit code 1 after ``--world-timeout`` seconds without a world.
+- **Faults.** ``--fault offset:DX,DY`` or ``noise:SIGMA`` (optionally ``@FROM_STEP``) corrupts
+  the maps it publishes exactly as ``cslam simulate`` does (default: the scenario's faults);
+  noise takes the true landmarks from the world's truth queryable.
+"""
 from __future__ import annotations
 
 import argparse
@@ -17,6 +38,17 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--fusion", default="mp,tmp", help="comma-separated fusion methods or 'none' (default mp,tmp)")
     p.add_argument("--wait-peers", type=float, default=10.0,
                    help="lockstep: seconds a fusion round waits for the peers' maps (default 10)")
+    p.add_argument("--peer-ttl", type=float, default=10.0,
+                   help="seconds a lost peer's last map is still fused after it was received (default 10)")
+    p.add_argument("--state-dir", default=None, help="directory of this robot's checkpoints (default: none)")
+    p.add_argument("--checkpoint-every", type=int, default=100,
+                   help="steps between checkpoints with --state-dir (default 100; 0: only on SIGTERM)")
+    p.add_argument("--resume", action="store_true", help="restore the checkpoint in --state-dir and catch up")
+    p.add_argument("--world-timeout", type=float, default=600.0,
+                   help="seconds to wait for a lost world before exiting 1 (default 600)")
+    p.add_argument("--fault", default=None, metavar="SPEC",
+                   help="publish corrupted maps: offset:DX,DY or noise:SIGMA, optionally @FROM_STEP "
+                        "(default: the scenario's faults)")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -26,30 +58,44 @@ def config_from_args(args):
     """The RobotConfig of the command line (UsageError / ScenarioError on bad input)."""
     from swarm.cli.errors import UsageError
     from swarm.cli.simulate import parse_methods
-    from swarm.node.config import RobotConfig, load_scenario, parse_pace
+    from swarm.node.config import RobotConfig, load_scenario, parse_fault, parse_pace, with_fault
 
     sc = load_scenario(args.scenario, args.steps, args.fuse_every)
     ids = sc.robot_ids()
     if args.id not in ids:
         raise UsageError(f"robot {args.id!r} is not in scenario {sc.name} (robots: {', '.join(ids)})")
+    if args.fault:
+        sc = with_fault(sc, parse_fault(args.id, args.fault))
     fuse_every = sc.params.fuse_every
     publish_every = args.publish_every or fuse_every
     if publish_every < 1:
         raise UsageError("--publish-every must be >= 1")
+    if args.resume and not args.state_dir:
+        raise UsageError("--resume needs --state-dir")
+    if args.checkpoint_every < 0 or args.peer_ttl < 0:
+        raise UsageError("--checkpoint-every and --peer-ttl must be >= 0")
     methods = tuple(parse_methods(args.fusion, len(ids) < 2))
     return RobotConfig(args.id, ids.index(args.id), sc, args.seed, args.swarm, methods, publish_every,
-                       fuse_every, parse_pace(args.pace) is None, wait_peers_s=args.wait_peers)
+                       fuse_every, parse_pace(args.pace) is None, wait_peers_s=args.wait_peers,
+                       peer_ttl_s=args.peer_ttl, state_dir=args.state_dir,
+                       checkpoint_every=args.checkpoint_every, resume=args.resume,
+                       world_timeout_s=args.world_timeout)
 
 
 def run(args) -> int:
     """Open the session and run the robot until the world leaves after the last step."""
     from protocol.transport import open_session, options_from_args, quiet_zenoh
+    from swarm.cli.errors import UsageError
     from swarm.cli.world import _on_signals
+    from swarm.node.checkpoint import CheckpointError
     from swarm.node.robot import RobotNode
 
     cfg = config_from_args(args)
     quiet_zenoh()
     with open_session(options_from_args(args)) as session:
-        node = RobotNode(session, cfg)
+        try:
+            node = RobotNode(session, cfg)
+        except CheckpointError as exc:
+            raise UsageError(str(exc)) from None
         _on_signals(node.stop.set)
         return node.run()

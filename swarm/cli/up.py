@@ -3,7 +3,15 @@
 Each child listens on its own free tcp/127.0.0.1 port and connects to the world's, with
 multicast scouting off (gossip completes the mesh). ``up`` follows the world's status,
 collects every robot's result and the world's truth over Zenoh, and writes the files
-``cslam simulate`` writes (plus status.json, maps.npz, logs/<name>.log).
+``cslam simulate`` writes (plus status.json, maps.npz, logs/<name>.log, and run.json at
+the start: swarm name and every child's endpoint, for tools that watch the run).
+
+Robots checkpoint into ``--state-dir`` (default OUT/state, emptied at the start). With
+``--respawn N`` a robot that dies before the end is started again (``--resume`` from its
+checkpoint when it has one, else from scratch: the world's archive has every frame), at
+most N times in all; without it a dead child ends the run with exit code 1.
+``--fault RID=SPEC`` gives robot RID ``cslam robot --fault SPEC`` (and the collected
+metrics treat RID as faulty).
 """
 from __future__ import annotations
 
@@ -13,6 +21,7 @@ import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 from swarm.cli.simulate import DEFAULT_SCENARIO
 
@@ -31,6 +40,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds (default none)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="force the progress bar on/off")
+    p.add_argument("--state-dir", default=None, help="robots' checkpoint directory (default OUT/state)")
+    p.add_argument("--checkpoint-every", type=int, default=100, help="steps between robot checkpoints (default 100)")
+    p.add_argument("--respawn", type=int, default=0, metavar="N",
+                   help="restart robots that die before the end, at most N times in all (default 0)")
+    p.add_argument("--peer-ttl", type=float, default=10.0, help="robots' --peer-ttl (default 10 s)")
+    p.add_argument("--fault", action="append", default=[], metavar="RID=SPEC",
+                   help="robot RID publishes corrupted maps (cslam robot --fault SPEC); repeatable")
     p.set_defaults(run=run)
     return p
 
@@ -47,27 +63,55 @@ def run(args) -> int:
     from swarm.cli.simulate import parse_methods
     from swarm.node.config import load_scenario, parse_pace
     from swarm.node.launch import spawn, stop_all
-    from swarm.report.files import prepare_dir
+    from swarm.node.config import parse_fault, with_fault
+    from swarm.report.files import prepare_dir, write_json
 
     sc = load_scenario(args.scenario, args.steps, args.fuse_every)
     parse_pace(args.pace)
+    faults = _faults(args.fault, sc)
+    for f in faults.values():
+        sc = with_fault(sc, parse_fault(*f))
     methods = parse_methods(args.fusion, len(sc.robots) < 2)
     out = prepare_dir(args.out)
+    state = Path(args.state_dir) if args.state_dir else out / "state"
+    state.mkdir(parents=True, exist_ok=True)
+    for old in state.glob("*.ckpt"):
+        old.unlink()
     swarm = args.swarm or f"up{os.getpid()}"
     common = _argv(args, args.steps, swarm)
     world_ep = loopback_endpoint(free_tcp_port())
+    eps = {"world": world_ep}
     children = [spawn("world", ["world", *common, "-l", world_ep, "--linger", "60"], out / "logs")]
     for rid in sc.robot_ids():
-        argv = ["robot", "--id", rid, *common, "-l", loopback_endpoint(free_tcp_port()), "-e", world_ep,
-                "--fusion", ",".join(methods) or "none"]
+        eps[rid] = loopback_endpoint(free_tcp_port())
+        argv = ["robot", "--id", rid, *common, "-l", eps[rid], "-e", world_ep,
+                "--fusion", ",".join(methods) or "none", "--state-dir", str(state),
+                "--checkpoint-every", str(args.checkpoint_every), "--peer-ttl", str(args.peer_ttl)]
         if args.fuse_every is not None:
             argv += ["--fuse-every", str(args.fuse_every)]
+        if rid in faults:
+            argv += ["--fault", faults[rid][1]]
         children.append(spawn(rid, argv, out / "logs"))
+    write_json(out / "run.json", {"swarm": swarm, "endpoints": eps, "state_dir": str(state),
+                                  "pids": {c.name: c.proc.pid for c in children}})
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         return _follow(args, sc, methods, swarm, world_ep, children, out)
     finally:
         stop_all(children)
+
+
+def _faults(specs: list[str], sc) -> dict[str, tuple[str, str]]:
+    """``RID=SPEC`` flags -> {rid: (rid, spec)} (UsageError on a bad flag or an unknown robot)."""
+    from swarm.cli.errors import UsageError
+
+    out = {}
+    for text in specs:
+        rid, sep, spec = text.partition("=")
+        if not sep or rid not in sc.robot_ids():
+            raise UsageError(f"--fault {text!r}: expected RID=SPEC with RID one of {', '.join(sc.robot_ids())}")
+        out[rid] = (rid, spec)
+    return out
 
 
 def _raise_interrupt(*_):
@@ -82,7 +126,7 @@ def _follow(args, sc, methods, swarm, world_ep, children, out) -> int:
     t0 = time.perf_counter()
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
     with contextlib.ExitStack() as stack:
-        watch = Watcher(stack, swarm, world_ep, children, sc)
+        watch = Watcher(stack, swarm, world_ep, children, sc, args.respawn)
         update = stack.enter_context(progress_bar(sc.steps, f"{sc.name} seed {args.seed} (swarm)", args.progress))
         if not watch.until_done(update, deadline):
             return 1

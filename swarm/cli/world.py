@@ -17,6 +17,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="lockstep: seconds to wait for the robots' StepDone before going on (default 60)")
     p.add_argument("--linger", type=float, default=10.0,
                    help="seconds to keep serving truth/archive after the last step (default 10)")
+    p.add_argument("--resume", action="store_true",
+                   help="restart of a lost world: ask the live robots their steps, re-simulate (deterministic "
+                        "for the scenario and seed) up to the furthest one and go on from there")
+    p.add_argument("--resume-wait", type=float, default=10.0,
+                   help="--resume: seconds to wait for every live robot's status (default 10)")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -30,7 +35,7 @@ def run(args) -> int:
 
     sc = load_scenario(args.scenario, args.steps)
     cfg = WorldConfig(sc, args.seed, args.swarm, parse_pace(args.pace), args.wait_robots,
-                      args.step_timeout, args.linger)
+                      args.step_timeout, args.linger, args.resume, args.resume_wait)
     quiet_zenoh()
     with open_session(options_from_args(args)) as session:
         node = WorldNode(session, cfg)

@@ -50,6 +50,16 @@ def _first_fused(steps: list[int], local: dict, honest: list[str]) -> dict[str, 
     return out
 
 
+def _robots_first_fused(results: dict[str, RobotResult], honest: list[str]) -> dict[str, int]:
+    """Per robot pair, the first step an honest robot of it fused the other's map (robots' records)."""
+    out: dict[str, int] = {}
+    for a in honest:
+        for b, k in results[a].first_fused.items():
+            pair = "-".join(sorted((a, b)))
+            out[pair] = min(k, out.get(pair, k))
+    return dict(sorted(out.items(), key=lambda kv: kv[1]))
+
+
 def build_run_result(sc: Scenario, seed: int, results: dict[str, RobotResult], truth: TruthLog,
                      methods: list[str]) -> RunResult:
     """The RunResult ``swarm.runner.simulate`` would fill, from the robots' records and the truth."""
@@ -69,5 +79,6 @@ def build_run_result(sc: Scenario, seed: int, results: dict[str, RobotResult], t
     return RunResult(sc, seed, np.arange(sc.steps + 1) * sc.params.dt,
                      {r: np.asarray(results[r].traj_est) for r in ids}, traj_true, steps, local_curves,
                      fused_curves, final_local, final_fused, rendezvous_step(final_local),
-                     _first_fused(steps, local, honest) if methods else {}, None,
+                     _robots_first_fused(results, honest) or _first_fused(steps, local, honest) if methods else {},
+                     None,
                      sum(results[r].duplicates_dropped for r in ids))

@@ -45,6 +45,31 @@ def parse_pace(text: str) -> float | None:
     return factor
 
 
+def parse_fault(robot: str, text: str):
+    """``offset:DX,DY[@FROM]`` or ``noise:SIGMA[@FROM]`` -> ``sim.scenario.Fault`` of ``robot``."""
+    from sim.scenario import Fault
+    from swarm.cli.errors import UsageError
+
+    kind, _, rest = text.partition(":")
+    rest, _, start = rest.partition("@")
+    try:
+        values = [float(v) for v in rest.split(",")]
+        from_step = int(start) if start else 0
+    except ValueError:
+        raise UsageError(f"bad --fault {text!r}: expected offset:DX,DY or noise:SIGMA [@FROM_STEP]") from None
+    if kind == "offset" and len(values) == 2:
+        return Fault(robot, "offset", dx=values[0], dy=values[1], from_step=from_step)
+    if kind == "noise" and len(values) == 1 and values[0] >= 0:
+        return Fault(robot, "noise", sigma=values[0], from_step=from_step)
+    raise UsageError(f"bad --fault {text!r}: expected offset:DX,DY or noise:SIGMA [@FROM_STEP]")
+
+
+def with_fault(sc: Scenario, fault) -> Scenario:
+    """``sc`` with ``fault`` replacing every scenario fault of ``fault.robot``."""
+    faults = tuple(f for f in sc.faults if f.robot != fault.robot) + (fault,)
+    return dataclasses.replace(sc, faults=faults)
+
+
 def add_run_args(p: argparse.ArgumentParser, default_swarm: str = "cslam") -> None:
     """Flags every node shares: scenario, seed, steps, swarm, pace."""
     p.add_argument("--scenario", default="paper-square", help="built-in name or JSON file (default paper-square)")
@@ -74,6 +99,11 @@ class RobotConfig:
     lockstep: bool
     fusion: FusionParams = FusionParams()
     wait_peers_s: float = 10.0
+    peer_ttl_s: float = 10.0
+    state_dir: str | None = None
+    checkpoint_every: int = 100
+    resume: bool = False
+    world_timeout_s: float = 600.0
 
     @property
     def steps(self) -> int:

@@ -3,10 +3,13 @@
 A mixin of ``swarm.node.robot.RobotNode`` (it uses the node's session, queues, filter,
 recorder and publishers). Frames arrive from the subscriber's unbounded FIFO; a missing
 step (a gap, or nothing for IDLE_POLL_S) is fetched from the world's frame archive.
+A resumed robot fetches everything after its checkpoint at once (catch-up), and the
+filter thread writes a checkpoint every ``checkpoint_every`` steps (``swarm.node.checkpoint``).
 """
 from __future__ import annotations
 
 import queue
+import sys
 import time
 
 import numpy as np
@@ -15,7 +18,8 @@ import zenoh
 from protocol import keys
 from protocol.codec import encode
 from protocol.errors import ProtocolError
-from protocol.messages import MapSummary, SensorFrame, StepDone
+from protocol.messages import GroundTruth, MapSummary, SensorFrame, StepDone
+from swarm.node import checkpoint
 from swarm.faults import active_fault, corrupt
 from swarm.fusion.types import RobotMap
 
@@ -28,6 +32,8 @@ class FrameLoop:
 
     def _filter_loop(self) -> None:
         idle_since = time.monotonic()
+        if self.catchup is not None:
+            self._fetch(self.sequencer.next_step, self.cfg.steps)
         while not self.stop.is_set() and not self.recorder.filter_done:
             try:
                 key, payload = self.frames_q.get(timeout=0.1)
@@ -66,11 +72,23 @@ class FrameLoop:
         sel = keys.frame_archive_selector(self.cfg.swarm, self.cfg.robot, lo, hi)
         replies = self.session.get(sel, consolidation=zenoh.ConsolidationMode.NONE,
                                    timeout=ARCHIVE_TIMEOUT_S)
+        got = 0
         for reply in replies:
             if self.stop.is_set():
                 break
             if reply.ok is not None:
-                self._take(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+                got += self._take(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+        if got and self.catchup is not None and "catchup_s" not in self.catchup:
+            self._caught_up()
+
+    def _caught_up(self) -> None:
+        """End of a resumed robot's catch-up: every archived frame is applied."""
+        c = self.catchup
+        c["catchup_s"] = round(time.monotonic() - c["t0"], 3)
+        c["catchup_steps"] = self.recorder.step - c["resumed_from"]
+        self.fusion.catching_up.clear()
+        print(f"cslam robot {self.cfg.robot}: resumed at step {c['resumed_from']}, caught up "
+              f"{c['catchup_steps']} steps in {c['catchup_s']:.3f} s", file=sys.stderr, flush=True)
 
     def _apply(self, frame) -> None:
         """One filter step; publish/record/fuse as the step asks; StepDone in lockstep."""
@@ -89,8 +107,16 @@ class FrameLoop:
         if k == cfg.steps:
             self.recorder.duplicates_dropped = self.filter.duplicates_dropped
             self.recorder.filter_done = True
+        if cfg.state_dir and cfg.checkpoint_every > 0 and k % cfg.checkpoint_every == 0:
+            self.save_checkpoint()
         if cfg.lockstep:
             self._put(self.done_pub, encode(StepDone(robot=cfg.robot, step=k)))
+
+    def save_checkpoint(self) -> None:
+        """Write this robot's checkpoint atomically (filter thread, or after it stopped)."""
+        t0 = time.perf_counter()
+        checkpoint.write(checkpoint.path_for(self.cfg.state_dir, self.cfg.robot), checkpoint.snapshot(self))
+        self.checkpoint_step, self.checkpoint_ms = self.recorder.step, (time.perf_counter() - t0) * 1e3
 
     def _publish_map(self, k: int, t: float, pose: np.ndarray, own: RobotMap) -> None:
         """Publish the (faulted, if the scenario says so) summary of step k with the next seq."""
@@ -98,14 +124,40 @@ class FrameLoop:
         m = own
         fault = active_fault(sc.faults, cfg.robot, k)
         if fault is not None and len(m.ids):
-            m = corrupt(m, fault, sc.landmarks, np.random.default_rng([cfg.seed, 2, cfg.index, k]))
+            truth = self._truth_landmarks() if fault.kind == "noise" else sc.landmarks
+            m = corrupt(m, fault, truth, np.random.default_rng([cfg.seed, 2, cfg.index, k]))
         msg = MapSummary(robot=cfg.robot, step=k, seq=self.map_seq, t=float(t),
                          pose=np.asarray(pose, np.float64), weights=np.asarray(m.weights, np.float64),
                          ids=np.asarray(m.ids, np.int64), first_seen=np.asarray(m.first_seen, np.int64),
                          positions=np.ascontiguousarray(m.positions, np.float32),
                          covariances=np.ascontiguousarray(m.covariances, np.float32))
         self.map_seq += 1
-        self._put(self.map_pub, encode(msg))
+        payload = encode(msg)
+        self.latest_map = payload
+        self._put(self.map_pub, payload)
+
+    def _truth_landmarks(self) -> np.ndarray:
+        """True landmarks (M, 2) from the world's truth queryable (cached; a noise fault needs them).
+
+        Until the world answers, the scenario's landmarks stand in (the same array in simulation).
+        """
+        if self.truth_landmarks is None:
+            for reply in self.session.get(keys.truth(self.cfg.swarm), timeout=ARCHIVE_TIMEOUT_S):
+                if reply.ok is None:
+                    continue
+                try:
+                    gt = self.frame_admission.admit(str(reply.ok.key_expr), reply.ok.payload.to_bytes(),
+                                                    GroundTruth)
+                except ProtocolError as exc:
+                    self.counters.reject(str(reply.ok.key_expr), exc)
+                    continue
+                order = np.argsort(gt.landmark_ids())
+                self.truth_landmarks = np.asarray(gt.landmarks, np.float64)[order]
+            if self.truth_landmarks is None:
+                print(f"cslam robot {self.cfg.robot}: no truth from the world yet; using the scenario's",
+                      file=sys.stderr, flush=True)
+                return self.cfg.scenario.landmarks
+        return self.truth_landmarks
 
     def _put(self, publisher, payload: bytes) -> None:
         publisher.put(payload)

@@ -1,8 +1,10 @@
 """The robot node's fusion thread: own summary at step k + peers' latest -> one FusedMap per method.
 
 Runs apart from the filter thread, so a slow fusion never stalls the filter. In lockstep
-it first waits (bounded) until every live peer's summary of step k has arrived, so its
+it first waits (bounded) until every live peer's summary of step k has arrived (with a
+comm range: every live peer in range at step k, from the world's CommGraph), so its
 inputs are the ones ``swarm.cooperation`` uses in-process and the fused map matches.
+A resumed robot catching up from the archive does not wait: its peers are far ahead.
 """
 from __future__ import annotations
 
@@ -12,11 +14,13 @@ import threading
 import time
 from typing import Callable
 
+import numpy as np
+
 from swarm.fusion.rules import RULES
 from swarm.fusion.types import FusedMap, RobotMap
 from swarm.node.config import RobotConfig
 from swarm.node.record import Recorder
-from swarm.node.state import PeerMaps
+from swarm.node.state import CommGraphs, PeerMaps
 
 Publish = Callable[[int, str, FusedMap, float], None]
 
@@ -38,8 +42,11 @@ class FusionWorker:
     """
 
     def __init__(self, cfg: RobotConfig, peers: PeerMaps, recorder: Recorder, publish: Publish,
-                 stop: threading.Event) -> None:
+                 stop: threading.Event, graphs: CommGraphs | None = None) -> None:
         self.cfg, self.peers, self.recorder, self.publish, self.stop = cfg, peers, recorder, publish, stop
+        self.graphs = graphs
+        self.catching_up = threading.Event()  # set by the node while it replays archived frames
+        self.fused_with: tuple[str, ...] = ()
         self.jobs: queue.Queue = queue.Queue()
         self.last_round_ms: float | None = None
         self.landmarks = 0
@@ -68,17 +75,33 @@ class FusionWorker:
             self.recorder.fusion_finished(step)
 
     def _round(self, step: int, own: RobotMap) -> None:
-        if self.cfg.lockstep and not self.peers.wait_for(step, self.cfg.wait_peers_s, self.stop):
-            if self.stop.is_set():
-                return
-            self.waits_timed_out += 1
-            print(f"cslam robot {self.cfg.robot}: step {step}: peer maps missing after "
-                  f"{self.cfg.wait_peers_s:g} s, fusing what is there", file=sys.stderr, flush=True)
+        if self.cfg.lockstep and not self.catching_up.is_set():
+            self._wait_peers(step)
+        if self.stop.is_set():
+            return
         t0 = time.perf_counter()
-        fused = fuse_round(own, self.peers.at(step), self.cfg.methods, self.cfg.fusion)
+        inputs = self.peers.at(step)
+        fused = fuse_round(own, inputs, self.cfg.methods, self.cfg.fusion)
         ms = (time.perf_counter() - t0) * 1e3
+        for peer, m in inputs.items():
+            if np.intersect1d(own.ids, m.ids).size:
+                self.recorder.note_fused(peer, step)
         for method, f in fused.items():
             self.recorder.fused_map(step, method, f)
             self.publish(step, method, f, ms)
         self.last_round_ms, self.rounds = ms, self.rounds + 1
         self.landmarks = max((len(f.ids) for f in fused.values()), default=0)
+        self.fused_with = next((tuple(f.robots) for f in fused.values()), ())
+
+    def _wait_peers(self, step: int) -> None:
+        """Lockstep: wait (bounded) for the maps of step ``step`` of the live peers in range."""
+        near = None
+        if self.graphs is not None:
+            near = self.graphs.wait(step, self.cfg.wait_peers_s, self.stop)
+            near = set(near) if near is not None else set()
+        if not self.peers.wait_for(step, self.cfg.wait_peers_s, self.stop, only=near):
+            if self.stop.is_set():
+                return
+            self.waits_timed_out += 1
+            print(f"cslam robot {self.cfg.robot}: step {step}: peer maps missing after "
+                  f"{self.cfg.wait_peers_s:g} s, fusing what is there", file=sys.stderr, flush=True)

@@ -17,6 +17,8 @@ class Child:
     name: str
     proc: subprocess.Popen
     log: Path
+    argv: tuple[str, ...] = ()
+    restarts: int = 0
 
     def exited(self) -> int | None:
         """Exit code if it has exited, else None."""
@@ -31,14 +33,26 @@ class Child:
         return "\n".join(text.splitlines()[-lines:])
 
 
-def spawn(name: str, argv: list[str], log_dir: Path) -> Child:
+def spawn(name: str, argv: list[str], log_dir: Path, append: bool = False) -> Child:
     """Start ``python -m swarm.cli.main *argv`` in its own process group, output to log_dir/name.log."""
     log_dir.mkdir(parents=True, exist_ok=True)
     log = log_dir / f"{name}.log"
-    with open(log, "wb") as fh:
+    with open(log, "ab" if append else "wb") as fh:  # a respawned child keeps its first life's log
         proc = subprocess.Popen([sys.executable, "-m", "swarm.cli.main", *argv], stdin=subprocess.DEVNULL,
                                 stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
-    return Child(name, proc, log)
+    return Child(name, proc, log, tuple(argv))
+
+
+def respawn(c: Child, extra: list[str]) -> None:
+    """Start ``c`` again (same argv plus ``extra``, e.g. ``--resume``) in place; reap the old process."""
+    try:
+        os.killpg(c.proc.pid, signal.SIGKILL)  # its group may still hold a straggler
+    except (ProcessLookupError, PermissionError):
+        pass
+    c.proc.wait(timeout=5)
+    argv = list(c.argv) + [a for a in extra if a not in c.argv]
+    new = spawn(c.name, argv, c.log.parent, append=True)
+    c.proc, c.argv, c.restarts = new.proc, new.argv, c.restarts + 1
 
 
 def stop_all(children: list[Child], timeout: float = 5.0) -> None:

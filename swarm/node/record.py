@@ -32,6 +32,7 @@ class Recorder:
         self.duplicates_dropped = 0
         self.filter_done = False
         self.fusion_done_step = 0
+        self.first_fused: dict[str, int] = {}
         self._lock = threading.Lock()
 
     def pose(self, step: int, pose: np.ndarray) -> None:
@@ -49,6 +50,11 @@ class Recorder:
     def fused_map(self, step: int, method: str, f: FusedMap) -> None:
         with self._lock:
             self.fused[method][step] = f
+
+    def note_fused(self, peer: str, step: int) -> None:
+        """First step at which a map of ``peer`` sharing a landmark with ours was fused."""
+        with self._lock:
+            self.first_fused.setdefault(peer, step)
 
     def fusion_finished(self, step: int) -> None:
         with self._lock:
@@ -97,7 +103,8 @@ class Recorder:
             final_fused_ids=_cat([f.ids for f in lasts], (), np.int64),
             final_fused_xy=_cat([f.positions for f in lasts], (2,), np.float64),
             final_fused_weights=_cat([f.weights for f in lasts], (len(robots),), np.float64),
-            final_fused_iterations=_cat([f.iterations for f in lasts], (), np.int64))
+            final_fused_iterations=_cat([f.iterations for f in lasts], (), np.int64),
+            first_fused=dict(self.first_fused))
 
 
 def unpack_result(r: RobotResult) -> dict:

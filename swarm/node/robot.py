@@ -5,6 +5,20 @@ frames in order; the fusion thread (``swarm.node.fusion``) fuses; the main threa
 decodes peer maps, tracks liveliness and answers the status/result queryables.
 The filter is built exactly as ``swarm.runner.simulate`` builds it, so the local map
 equals the in-process run's bit for bit.
+
+Failure policies (docs in ``swarm.cli.robot``):
+- peer loss: a peer whose liveliness token goes (SIGKILL: ms; frozen or cut: after the
+  2 s lease) is listed in ``extra.lost``, leaves ``peers_alive``, and its last map is still
+  fused until ``peer_ttl_s`` after it was received (``swarm.node.state.PeerMaps``);
+- restart: with ``state_dir`` the filter thread checkpoints every ``checkpoint_every``
+  steps and on SIGTERM; ``resume`` restores it, replays the missed frames from the world's
+  archive and rejoins. Its map seq continues from the checkpoint; peers forget its seq
+  history (``Admission.reset``) when its token reappears, so the replayed maps are accepted;
+- world loss: the robot keeps its maps and answers status/result queries
+  (``extra.world_alive`` false) and goes on when a world comes back; it exits 1 only
+  after ``world_timeout_s`` without one (0 after the last step: the normal end);
+- comm range: peers' maps of step k are kept only if the world's CommGraph of step k
+  links us (else counted in ``rejected.out_of_range``).
 """
 from __future__ import annotations
 
@@ -20,7 +34,7 @@ from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
 from protocol.messages import FusedMap as FusedMsg
-from protocol.messages import MapSummary
+from protocol.messages import CommGraph, MapSummary
 from protocol.results import result as result_key
 from sim.world import filter_rng
 from swarm.filter import FastSLAM2
@@ -29,9 +43,11 @@ from swarm.node.config import RobotConfig
 from swarm.node.frames import FrameLoop
 from swarm.node.fusion import FusionWorker
 from swarm.node.record import Recorder
-from swarm.node.state import FrameSequencer, PeerMaps
+from swarm.node import checkpoint
+from swarm.node.state import CommGraphs, FrameSequencer, PeerMaps
 from swarm.node.status import Counters, robot_status
 
+MAX_PENDING = 256  # peer maps waiting for their step's CommGraph
 _REL, _BLOCK, _DROP = zenoh.Reliability.RELIABLE, zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
 
 
@@ -48,15 +64,36 @@ class RobotNode(FrameLoop):
         self.recorder = Recorder(cfg.robot, cfg.steps, spec.start, cfg.methods if fusing else ())
         self.admission, self.frame_admission = Admission(cfg.swarm), Admission(cfg.swarm)
         self.counters = Counters(f"cslam robot {cfg.robot}")
-        self.sequencer, self.peers = FrameSequencer(), PeerMaps(cfg.robot)
+        self.sequencer, self.peers = FrameSequencer(), PeerMaps(cfg.robot, cfg.peer_ttl_s)
+        self.graphs = CommGraphs(cfg.robot) if sc.comm_range is not None else None
         self.stop = threading.Event()
         self.frames_q: queue.Queue = queue.Queue()
         self.control_q: queue.Queue = queue.Queue()
-        self.fusion = FusionWorker(cfg, self.peers, self.recorder, self._publish_fused, self.stop)
+        self.fusion = FusionWorker(cfg, self.peers, self.recorder, self._publish_fused, self.stop, self.graphs)
         self.map_seq = self.fused_seq = self.archive_queries = 0
         self.world_seen = self.world_alive = False
+        self.world_lost_at: float | None = None
+        self.truth_landmarks = None
+        self.catchup: dict | None = None  # resume facts: resumed_from, t0, catchup_s, catchup_steps
+        self.checkpoint_step: int | None = None
+        self.checkpoint_ms: float | None = None
+        self._pending: list[MapSummary] = []
         self._gone: set[str] = set()
         self._decl: list = []
+        if cfg.resume:
+            self._resume()
+
+    def _resume(self) -> None:
+        """Restore the checkpoint (CheckpointError if none fits) and plan the catch-up."""
+        data = checkpoint.read(checkpoint.path_for(self.cfg.state_dir, self.cfg.robot), self.cfg)
+        step = checkpoint.restore(self, data)
+        self.catchup = {"resumed_from": step, "t0": time.monotonic()}
+        self.checkpoint_step = step
+        self.fusion.catching_up.set()
+        rec = self.recorder
+        if rec.methods and self.cfg.is_record_step(step) and step not in rec.fused[rec.methods[0]]:
+            self.fusion.submit(step, self.filter.summary(self.cfg.robot))  # its round was cut short
+        self._log(f"resumed from the checkpoint of step {step}")
 
     def is_done(self) -> bool:
         """The last step is filtered and its fusion round (if any) recorded."""
@@ -65,6 +102,8 @@ class RobotNode(FrameLoop):
     def run(self) -> int:
         """Declare everything, run until the world leaves after the last step or ``stop``."""
         self._declare()
+        if self.catchup is not None:
+            self._query_peer_maps()
         threads = [threading.Thread(target=self._filter_loop, name=f"filter-{self.cfg.robot}", daemon=True)]
         threads[0].start()
         self.fusion.start()
@@ -76,17 +115,40 @@ class RobotNode(FrameLoop):
                 except queue.Empty:
                     pass
                 if self.world_seen and not self.world_alive:
-                    if not self.is_done():
-                        self._log(f"world left at step {self.recorder.step} before the end")
+                    if self.is_done():
+                        break
+                    if time.monotonic() - self.world_lost_at > self.cfg.world_timeout_s:
+                        self._log(f"no world for {self.cfg.world_timeout_s:g} s at step {self.recorder.step}")
                         code = 1
-                    break
+                        break
         finally:
             self.stop.set()
             threads[0].join(timeout=5)
             self.fusion.thread.join(timeout=5)
+            self._final_checkpoint(threads[0])
             for d in reversed(self._decl):
                 d.undeclare()
         return code
+
+    def _query_peer_maps(self) -> None:
+        """A resumed robot asks its peers for their latest maps (they may publish no more)."""
+        for reply in self.session.get(keys.map_all(self.cfg.swarm), consolidation=zenoh.ConsolidationMode.NONE,
+                                      timeout=1.0):
+            if reply.ok is not None:
+                self._take_map(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+
+    def _final_checkpoint(self, filter_thread: threading.Thread) -> None:
+        """On the way out (SIGTERM), checkpoint the state the stopped filter thread left."""
+        if not self.cfg.state_dir:
+            return
+        if filter_thread.is_alive():
+            self._log("filter thread still busy: no final checkpoint")
+            return
+        try:
+            self.save_checkpoint()
+            self._log(f"checkpoint of step {self.checkpoint_step} written")
+        except OSError as exc:
+            self._log(f"could not write the checkpoint: {exc}")
 
     def _declare(self) -> None:
         cfg, s, q = self.cfg, self.session, self.control_q
@@ -106,8 +168,12 @@ class RobotNode(FrameLoop):
                            ("alive", x.kind, str(x.key_expr))), history=True),
                        live.declare_subscriber(keys.world_alive(sw), lambda x: q.put(
                            ("world", x.kind, "")), history=True),
+                       s.declare_queryable(keys.map_summary(sw, me), lambda x: q.put(("latest", x, ""))),
                        s.declare_queryable(keys.status(sw, me), lambda x: q.put(("status", x, ""))),
                        s.declare_queryable(result_key(sw, me), lambda x: q.put(("result", x, "")))]
+        if self.graphs is not None:
+            self._decl.append(s.declare_subscriber(keys.comm_graph(sw), lambda x: q.put(
+                ("graph", str(x.key_expr), x.payload.to_bytes()))))
         self._decl.append(live.declare_token(keys.alive(sw, me)))  # last: the world waits for it
 
     def _handle(self, event: tuple) -> None:
@@ -116,9 +182,10 @@ class RobotNode(FrameLoop):
             self._take_map(a, b)
         elif kind == "alive":
             self._liveliness(a, b)
+        elif kind == "graph":
+            self._take_graph(a, b)
         elif kind == "world":
-            self.world_alive = a == zenoh.SampleKind.PUT
-            self.world_seen |= self.world_alive
+            self._world(a == zenoh.SampleKind.PUT)
         else:
             try:
                 self._reply(kind, a)
@@ -129,6 +196,10 @@ class RobotNode(FrameLoop):
         """Answer a status or result query with our own concrete key."""
         sw, me = self.cfg.swarm, self.cfg.robot
         with query:
+            if kind == "latest":
+                if self.latest_map is not None:
+                    query.reply(keys.map_summary(sw, me), self.latest_map)
+                return
             if kind == "status":
                 msg, key = robot_status(self, time.monotonic()), keys.status(sw, me)
             else:
@@ -147,8 +218,50 @@ class RobotNode(FrameLoop):
         except ProtocolError as exc:
             self.counters.reject(key, exc)
             return
+        if self.graphs is None:
+            self._keep(m)
+        else:
+            self._pending.append(m)
+            self._resolve_pending()
+
+    def _keep(self, m: MapSummary) -> None:
         self.peers.put(m.robot, m.step, RobotMap(m.robot, m.weights, m.ids, m.positions,
                                                  m.covariances, m.first_seen))
+
+    def _take_graph(self, key: str, payload: bytes) -> None:
+        """Admit the world's CommGraph of a step, then decide the peer maps waiting for it."""
+        try:
+            g = self.admission.admit(key, payload, CommGraph)
+        except ProtocolError as exc:
+            self.counters.reject(key, exc)
+            return
+        self.graphs.put(g.step, g.edges)
+        self._resolve_pending()
+
+    def _resolve_pending(self) -> None:
+        """Keep each waiting map whose step's graph links us to its robot; ignore the out-of-range ones."""
+        left = []
+        for m in self._pending:
+            near = self.graphs.in_range(m.step)
+            if near is None:
+                left.append(m)
+            elif m.robot in near:
+                self._keep(m)
+            else:
+                self.counters.ignore("out_of_range")
+        for _ in left[:max(0, len(left) - MAX_PENDING)]:
+            self.counters.ignore("out_of_range")
+        self._pending = left[-MAX_PENDING:]
+
+    def _world(self, alive: bool) -> None:
+        """The world's token came or went: log it; a lost world is waited for (see the module doc)."""
+        if alive and self.world_seen and self.world_lost_at is not None:
+            self._log(f"world is back (was gone {time.monotonic() - self.world_lost_at:.1f} s)")
+        elif not alive and not self.is_done():
+            self._log(f"world lost at step {self.recorder.step}; keeping the maps, waiting for it")
+        self.world_alive = alive
+        self.world_seen |= alive
+        self.world_lost_at = None if alive else time.monotonic()
 
     def _liveliness(self, kind, key: str) -> None:
         try:
@@ -170,6 +283,8 @@ class RobotNode(FrameLoop):
                        robots=list(f.robots), weights=f.weights.astype("float64"), round_ms=ms)
         self.fused_seq += 1
         self._put(self.fused_pub, encode(msg))
+
+    latest_map: bytes | None = None  # our last published MapSummary (answers map queries)
 
     def _log(self, text: str) -> None:
         print(f"cslam robot {self.cfg.robot}: {text}", file=sys.stderr, flush=True)

@@ -33,6 +33,11 @@ class Counters:
             self.rejected[exc.reason] += 1
         print(f"{self.who}: rejected message on {key[:80]}: {exc}", file=sys.stderr, flush=True)
 
+    def ignore(self, reason: str) -> None:
+        """Count a well-formed message dropped on purpose (e.g. ``out_of_range``), no log line."""
+        with self._lock:
+            self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
     def snapshot(self) -> dict:
         with self._lock:
             return {"bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "msgs_in": self.msgs_in,
@@ -40,18 +45,28 @@ class Counters:
 
 
 def robot_status(node, now: float):
-    """The robot's ``Status`` (see ``protocol.messages.Status``) from a RobotNode's state."""
+    """The robot's ``Status`` (see ``protocol.messages.Status``) from a RobotNode's state.
+
+    extra: done, world_step, steps, fusion_rounds, fusion_waits_timed_out, archive_queries,
+    world_alive, lost (comma-separated lost peers), fused_with (robots of the last fusion
+    round), checkpoint_step, and after a resume resumed_from / catchup_s / catchup_steps.
+    ``peer_map_age_s`` covers lost peers too (their age keeps growing).
+    """
     from protocol.messages import Status
 
     cfg, rec, fw = node.cfg, node.recorder, node.fusion
     newest = node.sequencer.newest
-    peers = node.peers.peers()
-    ages = {p: round(a, 3) for p in peers if (a := node.admission.age(p, now)) is not None}
+    peers, lost = node.peers.peers(), node.peers.lost_peers()
+    ages = {p: round(a, 3) for p in peers + lost if (a := node.admission.age(p, now)) is not None}
     lag = max(0, newest - rec.step) * cfg.scenario.params.dt
+    extra = {"done": node.is_done(), "world_step": newest, "steps": cfg.steps,
+             "fusion_rounds": fw.rounds, "fusion_waits_timed_out": fw.waits_timed_out,
+             "archive_queries": node.archive_queries, "world_alive": bool(node.world_alive),
+             "lost": ",".join(lost), "fused_with": ",".join(fw.fused_with),
+             "checkpoint_step": node.checkpoint_step}
+    if node.catchup is not None:
+        extra.update({k: v for k, v in node.catchup.items() if k != "t0"})
     return Status(role="robot", id=cfg.robot, pid=os.getpid(), step=rec.step, lag_s=lag,
                   landmarks_local=int(node.filter.state.seen.sum()), landmarks_fused=fw.landmarks,
                   neff=float(node.filter.neff()), peers_alive=peers, peer_map_age_s=ages,
-                  fusion_round_ms=fw.last_round_ms, **node.counters.snapshot(),
-                  extra={"done": node.is_done(), "world_step": newest, "steps": cfg.steps,
-                         "fusion_rounds": fw.rounds, "fusion_waits_timed_out": fw.waits_timed_out,
-                         "archive_queries": node.archive_queries})
+                  fusion_round_ms=fw.last_round_ms, **node.counters.snapshot(), extra=extra)

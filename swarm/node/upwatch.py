@@ -11,7 +11,8 @@ from protocol.results import RobotResult, TruthLog, result_all, truth_log
 from protocol.transport import TransportError, ZenohOptions, open_session
 from sim.scenario import Scenario
 from swarm.node.collect import build_run_result, query
-from swarm.node.launch import Child
+from swarm.node.checkpoint import path_for
+from swarm.node.launch import Child, respawn
 
 OPEN_DEADLINE_S = 20.0
 POLL_S = 0.2
@@ -25,8 +26,10 @@ class Watcher:
     """Client session connected to the world's endpoint, plus the children it must watch."""
 
     def __init__(self, stack: contextlib.ExitStack, swarm: str, world_ep: str, children: list[Child],
-                 sc: Scenario) -> None:
+                 sc: Scenario, respawns: int = 0) -> None:
         self.swarm, self.children, self.sc = swarm, children, sc
+        self.respawns_left = respawns
+        self.done_robots: set[str] = set()
         opts = ZenohOptions(mode="client", connect=(world_ep,), multicast_scouting=False)
         deadline = time.monotonic() + OPEN_DEADLINE_S
         while True:
@@ -43,10 +46,21 @@ class Watcher:
         """Raise ChildDied (after printing its exit code and log tail) if any child has exited."""
         for c in self.children:
             code = c.exited()
-            if code is not None:
+            if code and c.name != "world" and c.name not in self.done_robots and self.respawns_left > 0:
+                self._respawn(c, code)
+            elif code is not None:
                 print(f"cslam up: {c.name} exited early with code {code}; last lines of {c.log}:\n"
                       f"{c.tail()}", file=sys.stderr, flush=True)
                 raise ChildDied(c.name)
+
+    def _respawn(self, c: Child, code: int) -> None:
+        """Start robot ``c`` again, resuming from its checkpoint when it has one."""
+        self.respawns_left -= 1
+        state = c.argv[c.argv.index("--state-dir") + 1] if "--state-dir" in c.argv else None
+        resume = state is not None and path_for(state, c.name).exists()
+        print(f"cslam up: {c.name} exited with code {code}; restarting it"
+              f"{' from its checkpoint' if resume else ' from scratch'}", file=sys.stderr, flush=True)
+        respawn(c, ["--resume"] if resume else [])
 
     def until_done(self, update, deadline: float | None) -> bool:
         """Follow the world's step until it and every robot are done; False if a child died / timeout."""
@@ -64,6 +78,7 @@ class Watcher:
                 update(world[0].step)
                 if world[0].extra.get("done"):
                     robots = self.robot_statuses()
+                    self.done_robots |= {r for r, s in robots.items() if s.extra.get("done")}
                     if ids <= {r for r, s in robots.items() if s.extra.get("done")}:
                         return True
             time.sleep(POLL_S)
