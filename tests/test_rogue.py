@@ -10,8 +10,10 @@ captured MapSummaries with old seq numbers. Asserted:
 - per robot, the sum of ``Status.rejected`` equals (and so is at least) the number of
   bad messages sent to keys it listens on: every ``map/*`` key except its own (a robot
   ignores its own map key before admission) plus its own ``frames`` key. Publishers are
-  RELIABLE + BLOCK and every route is probed first, so every message reaches them; the
-  clean run has 0 rejections. Replayed SensorFrames (already applied steps) are dropped by
+  RELIABLE + BLOCK, and before the spray every route is probed (one bad message per key
+  per round, until each robot counts exactly one round: a probe sent before a route
+  exists is lost), so every message reaches them; the expected count is the probes it
+  counted + the spray sent to it. The clean run has 0 rejections. Replayed SensorFrames (already applied steps) are dropped by
   the frame sequencer without being counted, so they are sent but not in the expected count;
 - the world's rejections of bad StepDones are not in its Status (no counter there), only
   in its log: checked via the log lines;
@@ -127,6 +129,7 @@ class Rogue:
         self.pubs: dict[str, zenoh.Publisher] = {}
         self.sent: dict[str, int] = {}  # key -> counted bad messages sent
         self.uncounted = 0
+        self.base: dict[str, int] = {}  # rejections counted before the spray (probes)
 
     def put(self, key: str, payload: bytes, counted: bool = True) -> None:
         pub = self.pubs.get(key)
@@ -160,14 +163,32 @@ def _spray(sw: H.Swarm, c: H.Client, captured: dict[str, list[bytes]]) -> Rogue:
     sw_name = sw.swarm
     map_keys = [keys.map_summary(sw_name, r) for r in ROBOTS + ["r9"]]
     frame_keys = {r: keys.frames(sw_name, r) for r in ROBOTS}
-    # probe every route until each robot has counted the probes sent to it
-    def probed():
+    # probe every route: one bad message per key per round until each robot counts exactly
+    # what a round sends it (routes found late lose probes); the counts then are the base
+    def settled() -> dict[str, int]:
+        prev = None
+        while True:
+            _, robots = c.statuses()
+            now = {r: _rejected(robots[r]) if r in robots else -1 for r in ROBOTS}
+            if now == prev:
+                return now
+            prev = now
+            time.sleep(0.2)
+
+    rogue.base = settled()
+    deadline = time.monotonic() + 30
+    while True:
+        sw.check_alive()
+        rogue.sent = {}
         for k in map_keys + list(frame_keys.values()):
             rogue.put(k, b"\xc1probe")
-        time.sleep(0.1)
-        _, robots = c.statuses()
-        return all(r in robots and _rejected(robots[r]) >= rogue.expected(r) for r in ROBOTS)
-    H.poll(probed, 20, "the rogue's routes to every robot", 0.05, sw.check_alive)
+        now = settled()
+        ok = all(now[r] - rogue.base[r] == rogue.expected(r) for r in ROBOTS)
+        rogue.base = now
+        if ok:
+            break
+        assert time.monotonic() < deadline, "the rogue never reached every robot"
+    rogue.sent = {}
     rng = np.random.default_rng(12345)
     done_key = keys.step_done(sw_name, "r1")
     while sum(rogue.sent.values()) < N_BAD:
@@ -223,7 +244,8 @@ def _run(tmp: Path, rogue_on: bool) -> dict:
                 H.poll(four, 60, "4 maps of every robot", 0.05, sw.check_alive)
                 rogue = _spray(sw, c, captured)
                 out["sent"] = sum(rogue.sent.values()) + rogue.uncounted
-                out["expected"] = {r: rogue.expected(r) for r in ROBOTS}
+                out["expected"] = {r: rogue.expected(r) + rogue.base[r] for r in ROBOTS}
+                out["probes"] = dict(rogue.base)
                 last = {}
 
                 def counted():
