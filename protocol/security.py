@@ -126,7 +126,7 @@ def make_material(directory: str | os.PathLike, robots: Iterable[str], swarm: st
         _write(f.cred, json.dumps({"user": n, "password": password}) + "\n", private=True)
         lines.append(f"{n}:{password}\n")
     _write(d / DICTIONARY, "".join(lines), private=True)
-    _write(d / ACL_FILE, json.dumps(acl_config(swarm, robots), indent=2) + "\n")
+    _write(d / ACL_FILE, json.dumps(policy_description(swarm, robots), indent=2) + "\n")
     manifest = {"swarm": swarm, "robots": robots, "nodes": nodes, "hosts": sans,
                 "ca": CA_CERT, "dictionary": DICTIONARY, "acl": ACL_FILE,
                 "node_files": {n: {"cert": f"{n}.pem", "key": f"{n}-key.pem", "cred": f"{n}.cred"}
@@ -285,24 +285,61 @@ def node_rights(swarm: str, node: str) -> dict[str, list[str]]:
     }
 
 
-def acl_config(swarm: str, robots: Iterable[str]) -> dict[str, Any]:
-    """Zenoh's ``access_control`` object for a swarm of ``robots`` plus ``world`` and ``cli``."""
+def cli_reads(swarm: str) -> list[str]:
+    """Keys whose replies and liveliness a ``cli`` node reads (status, results, truth, alive)."""
+    k = lambda suffix: f"{keys.ROOT}/{keys.check_name(swarm, 'swarm')}/{suffix}"  # noqa: E731
+    return [keys.status_all(swarm), k("result/**"), truth_log(swarm), keys.truth(swarm), k("alive/**")]
+
+
+def acl_config(swarm: str, robots: Iterable[str], node: str | None = None) -> dict[str, Any]:
+    """Zenoh's ``access_control`` object for a swarm of ``robots`` plus ``world`` and ``cli``.
+
+    Deny by default. Ingress: each subject (a node, by certificate common name) may send
+    only what :func:`node_rights` lists. Egress: anything under ``cslam/<swarm>/**`` may
+    go to a known node. For ``node == "cli"`` one more ingress rule lets any known node
+    deliver replies and liveliness on :func:`cli_reads` keys: a client session gets them
+    *relayed* by the node it is connected to (Zenoh checks ACL per hop; the relay has
+    already checked the true origin on its own ingress).
+    """
+    robots = list(robots)
     nodes = [*robots, WORLD, CLI]
     rules, subjects, policies = [], [], []
     everyone = [f"node {n}" for n in nodes]
     for n in nodes:
         subjects.append({"id": f"node {n}", "cert_common_names": [n]})
-        for msg, exprs in node_rights(swarm, n).items():
-            rid = f"{n} {msg}"
-            rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
+        rights = node_rights(swarm, n)
+        for msg, exprs in rights.items():
+            rules.append({"id": f"{n} {msg}", "permission": "allow", "flows": ["ingress"],
                           "messages": [msg], "key_exprs": exprs})
         policies.append({"id": f"{n} may emit", "subjects": [f"node {n}"],
-                         "rules": [f"{n} {msg}" for msg in node_rights(swarm, n)]})
+                         "rules": [f"{n} {msg}" for msg in rights]})
     rules.append({"id": "send within swarm", "permission": "allow", "flows": ["egress"],
                   "messages": list(_ALL_MESSAGES), "key_exprs": [f"{keys.ROOT}/{swarm}/**"]})
     policies.append({"id": "nodes may receive", "subjects": everyone, "rules": ["send within swarm"]})
+    if node == CLI:
+        rules.append({"id": "relayed to cli", "permission": "allow", "flows": ["ingress"],
+                      "messages": ["reply", "liveliness_token", "declare_queryable"],
+                      "key_exprs": cli_reads(swarm)})
+        policies.append({"id": "cli reads relayed", "subjects": everyone, "rules": ["relayed to cli"]})
     return {"enabled": True, "default_permission": "deny",
             "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def policy_description(swarm: str, robots: Iterable[str]) -> dict[str, Any]:
+    """What ``acl.json`` holds: every node's rights and the exact Zenoh objects used."""
+    robots = list(robots)
+    return {
+        "swarm": swarm,
+        "default_permission": "deny",
+        "subjects": "certificate common name = node name (mutual TLS)",
+        "ingress": "a node accepts from subject N only the messages listed under rights[N]",
+        "egress": f"any message under {keys.ROOT}/{swarm}/** may be sent to a known node",
+        "rights": {n: node_rights(swarm, n) for n in [*robots, WORLD, CLI]},
+        "cli_accepts_relayed": {"messages": ["reply", "liveliness_token", "declare_queryable"],
+                                "key_exprs": cli_reads(swarm)},
+        "access_control": {"robots and world": acl_config(swarm, robots),
+                           "cli": acl_config(swarm, robots, CLI)},
+    }
 
 
 # --------------------------------------------------------------------------- config
@@ -342,8 +379,12 @@ def secure_config(opts_dir: str | os.PathLike, node_name: str, swarm: str) -> di
         "transport/auth/usrpwd/user": user,
         "transport/auth/usrpwd/password": password,
         "transport/auth/usrpwd/dictionary_file": str(d / DICTIONARY),
-        "access_control": acl_config(swarm, robots),
+        "access_control": acl_config(swarm, robots, node_name),
     }
+
+
+#: listen endpoints of a secured peer given no ``--listen`` (Zenoh's default is tcp/[::]:0)
+DEFAULT_PEER_LISTEN = ("tls/[::]:0",)
 
 
 def check_endpoints(endpoints: Iterable[str]) -> None:

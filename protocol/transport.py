@@ -140,13 +140,16 @@ def build_config(opts: ZenohOptions) -> zenoh.Config:
     if opts.mode == "client":
         fill("transport/unicast/open_timeout", opts.open_timeout_ms)
     if opts.secure_dir is not None:
-        _apply_security(opts, force)
+        _apply_security(opts, force, fill)
     return cfg
 
 
-def _apply_security(opts: ZenohOptions, force: _Inserter) -> None:
-    """`--secure DIR`: the keys of `protocol.security.secure_config` always win."""
-    from protocol.security import SecurityError, check_endpoints, secure_config
+def _apply_security(opts: ZenohOptions, force: _Inserter, fill: _Inserter) -> None:
+    """`--secure DIR`: the keys of `protocol.security.secure_config` always win.
+
+    A peer given no `--listen` listens on tls/[::]:0 (unless the file sets listen endpoints).
+    """
+    from protocol.security import DEFAULT_PEER_LISTEN, SecurityError, check_endpoints, secure_config
 
     try:
         check_endpoints([*opts.connect, *opts.listen])
@@ -155,6 +158,8 @@ def _apply_security(opts: ZenohOptions, force: _Inserter) -> None:
         raise TransportError(str(exc)) from exc
     for key, value in insertions.items():
         force(key, value)
+    if not opts.listen and opts.mode != "client":
+        fill("listen/endpoints", list(DEFAULT_PEER_LISTEN))  # Zenoh's default is tcp/
 
 
 def _apply_scouting(opts: ZenohOptions, force: _Inserter, fill: _Inserter) -> None:
