@@ -45,8 +45,12 @@ def run_seed(scenario: Scenario, seed: int, methods: Sequence[str], fusion: Fusi
     """One seed: final RMSE, post-rendezvous error, NEES, and fault factors when faults exist."""
     res = simulate(scenario, seed, methods, fusion)
     m = build_metrics(res, 0.0)
+    robots = m["robots"].values()
     rec = {"seed": seed, "rendezvous_step": m["rendezvous_step"],
-           "median_nees": float(np.median([r.get("median_nees", np.nan) for r in m["robots"].values()]))}
+           "median_nees": float(np.median([r.get("median_nees", np.nan) for r in robots])),
+           "pose_rmse": float(np.mean([r["pose_rmse_m"] for r in robots])),
+           "table1_rho": float(np.nanmean([r.get("first_seen_vs_error", {}).get("spearman_rho", np.nan)
+                                           for r in robots]))}
     for name, block in m["methods"].items():
         rec[f"{name}.rmse"] = block["landmark_rmse_m"]
         rec[f"{name}.post"] = m.get("post_rendezvous_mean_err_m", {}).get(name, float("nan"))

@@ -24,7 +24,8 @@ def _fmt(x: float) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{x:.3f}"
 
 
-def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict | None) -> str:
+def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict | None,
+             records: list[dict]) -> str:
     """The Markdown report: method table, paired comparisons, fault factors."""
     lines = [f"# {scenario}: {table[0]['seeds']} seeds", "",
              "| method | final landmark RMSE [m] (95% CI) | post-rendezvous mean error [m] (95% CI) |",
@@ -37,6 +38,11 @@ def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict 
     for p in pairs:
         lines.append(f"| {p['metric']} | {p['a']} | {p['b']} | {p['a_wins']} | {p['b_wins']} "
                      f"| {p['mean_diff_m']:+.3f} | {_fmt(p['wilcoxon_p'])} |")
+    lines += ["", "Per seed, averaged over robots: local-map median NEES (2 = consistent), pose RMSE, and the",
+              "Table 1 trend (Spearman rho of first-observation step vs final landmark error):", "",
+              "| median NEES | pose RMSE [m] | Table 1 rho |", "| --- | --- | --- |"]
+    lines.append("| " + " | ".join(_fmt(interval([r[k] for r in records])[0]) for k in ("median_nees", "pose_rmse", "table1_rho"))
+                 + " |")
     if factors:
         lines += ["", "Fault factor (fused error with the fault / without, mean over seeds):", "",
                   "| method | all | majority (>= 2 honest) | contested (1 honest + faulty) |", "| --- | --- | --- | --- |"]
@@ -72,7 +78,7 @@ def write_experiment(out: Path, scenario, methods: list[str], records: list[dict
     write_csv(out / "records.csv", records)
     write_csv(out / "table.csv", table)
     write_csv(out / "paired.csv", pairs)
-    report = markdown(scenario.name, table, pairs, factors)
+    report = markdown(scenario.name, table, pairs, factors, records)
     (out / "table.md").write_text(report)
     write_json(out / "experiment.json", {"scenario": scenario.name, "methods": methods, "table": table,
                                          "paired": pairs, "fault_factors": factors, "records": records})
