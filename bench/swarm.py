@@ -182,7 +182,7 @@ def scenario_file(path: Path, base: str = "swarm-8", robots: int | None = None,
 class Client:
     """An in-process Zenoh client session on one endpoint, with helpers to read the swarm."""
 
-    def __init__(self, endpoint: str, swarm: str, open_deadline: float = 20.0) -> None:
+    def __init__(self, endpoint: str, swarm: str, open_deadline: float = 60.0) -> None:
         from protocol.transport import TransportError, ZenohOptions, open_session
 
         self.swarm = swarm

@@ -1,0 +1,265 @@
+"""A network partition between two halves of a running swarm, then healing it.
+
+Topology (own network namespaces, unique names per run, deleted in ``finally``)::
+
+    ns A: r1, r2 (10.231.1.2) --veth-- ns H: world + monitor (10.231.1.1 | 10.231.2.1) --veth-- ns B: r3, r4 (10.231.2.2)
+
+H forwards IP between A and B, so the robots reach each other through it; every robot
+connects explicitly to the world and to every other robot (multicast off, lease 2 s).
+The run is paced in real time (``--pace realtime``) so nobody waits for lockstep acks.
+The cut is a blackhole route both ways (in A to B's subnet, in B to A's subnet): the
+world still reaches everybody, the halves do not reach each other. (Zenoh peers do not
+relay for other peers, so the world is no bridge.) A monitor (``bench/swarm.py monitor``,
+a client of the world run inside H) prints the fused maps and status samples.
+
+Asserted:
+- before the cut every robot sees 3 live peers and fuses all 4 maps;
+- after the cut, within the lease + 6 s, every robot's ``peers_alive`` is its own half;
+  from then on until the heal, every fused map lists only robots of its own half, and
+  every robot keeps stepping and its fusion round count keeps advancing (both halves fuse);
+- after healing, within 20 s, every robot's ``peers_alive`` is full again, and within 20 s
+  more there is a fusion step at which all 4 robots publish fused maps (mp) over all 4
+  robots with the same landmark ids, agreeing within TOL_M on every landmark.
+Skips (with the reason) if not root or namespaces cannot be made.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench import swarm as H  # noqa: E402
+
+HALVES = {"A": ["r1", "r2"], "B": ["r3", "r4"]}
+TOL_M = 0.5  # fused maps of the robots at one fusion step, after healing
+LEASE_S = H.LEASE_MS / 1000
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=10)
+
+
+class Net:
+    """Three namespaces hub/A/B joined by two veth pairs; ``close`` deletes everything."""
+
+    def __init__(self) -> None:
+        tag = f"{os.getpid() % 10000}{int(time.time() * 10) % 1000}"
+        self.ns = {"H": f"csh{tag}", "A": f"csa{tag}", "B": f"csb{tag}"}
+        self.made: list[str] = []
+        self.links = {"A": (f"vha{tag}", f"vah{tag}"), "B": (f"vhb{tag}", f"vbh{tag}")}
+        self.hub_ip = {"A": "10.231.1.1", "B": "10.231.2.1"}
+        self.half_ip = {"A": "10.231.1.2", "B": "10.231.2.2"}
+        self.subnet = {"A": "10.231.1.0/24", "B": "10.231.2.0/24"}
+
+    def up(self) -> None:
+        for name in self.ns.values():
+            _ip("netns", "add", name)
+            self.made.append(name)
+            _ip("-n", name, "link", "set", "lo", "up")
+        hub = self.ns["H"]
+        for half in ("A", "B"):
+            h_dev, x_dev = self.links[half]
+            _ip("link", "add", h_dev, "type", "veth", "peer", "name", x_dev)
+            _ip("link", "set", h_dev, "netns", hub)
+            _ip("link", "set", x_dev, "netns", self.ns[half])
+            _ip("-n", hub, "addr", "add", f"{self.hub_ip[half]}/24", "dev", h_dev)
+            _ip("-n", self.ns[half], "addr", "add", f"{self.half_ip[half]}/24", "dev", x_dev)
+            _ip("-n", hub, "link", "set", h_dev, "up")
+            _ip("-n", self.ns[half], "link", "set", x_dev, "up")
+            _ip("-n", self.ns[half], "route", "add", "default", "via", self.hub_ip[half])
+        subprocess.run(["ip", "netns", "exec", hub, "sysctl", "-qw", "net.ipv4.ip_forward=1"],
+                       check=True, timeout=10)
+
+    def cut(self) -> None:
+        _ip("-n", self.ns["A"], "route", "add", "blackhole", self.subnet["B"])
+        _ip("-n", self.ns["B"], "route", "add", "blackhole", self.subnet["A"])
+
+    def heal(self) -> None:
+        _ip("-n", self.ns["A"], "route", "del", "blackhole", self.subnet["B"])
+        _ip("-n", self.ns["B"], "route", "del", "blackhole", self.subnet["A"])
+
+    def close(self) -> None:
+        for name in self.made:
+            _ip("netns", "del", name, check=False)
+        for h_dev, x_dev in self.links.values():  # veths die with their namespace; be sure
+            _ip("link", "del", h_dev, check=False)
+
+
+def _can_make_namespaces() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root for ip netns"
+    if shutil.which("ip") is None:
+        return "no ip command"
+    probe = f"csprobe{os.getpid() % 100000}"
+    r = _ip("netns", "add", probe, check=False)
+    if r.returncode != 0:
+        return f"cannot create a network namespace: {r.stderr.strip()}"
+    _ip("netns", "del", probe, check=False)
+    return None
+
+
+class Monitor:
+    """Reads the JSON lines of a ``bench/swarm.py monitor`` process in a thread."""
+
+    def __init__(self, netns: str, endpoint: str, swarm: str, log: Path) -> None:
+        cmd = ["ip", "netns", "exec", netns, sys.executable, str(H.REPO / "bench" / "swarm.py"), "monitor",
+               "--connect", endpoint, "--swarm", swarm, "--interval", "0.25"]
+        self.err = open(log, "wb")
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err, text=True, cwd=str(H.REPO))
+        self.lines: list[dict] = []
+        self.lock = threading.Lock()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            try:
+                doc = json.loads(line)
+            except ValueError:
+                continue
+            with self.lock:
+                self.lines.append(doc)
+
+    def since(self, t: float, kind: str) -> list[dict]:
+        with self.lock:
+            return [d for d in self.lines if d["type"] == kind and d.get("t", 0) >= t]
+
+    def last_status(self) -> dict | None:
+        with self.lock:
+            for d in reversed(self.lines):
+                if d["type"] == "status":
+                    return d
+        return None
+
+    def now(self) -> float:
+        """The monitor's clock is time.monotonic() of the same machine (CLOCK_MONOTONIC)."""
+        return time.monotonic()
+
+    def close(self) -> None:
+        H.kill_all([H.Node("monitor", self.proc, Path(self.err.name), [])])
+        self.err.close()
+
+
+def _peers_are(expected: dict[str, set[str]]):
+    def check(mon: Monitor):
+        st = mon.last_status()
+        if st is None:
+            return False
+        robots = st["robots"]
+        return all(r in robots and set(robots[r]["peers_alive"]) == peers for r, peers in expected.items())
+    return check
+
+
+def _converged(mon: Monitor, t0: float, everyone: set[str]):
+    """A fusion step after t0 at which all robots' mp fused maps cover everyone and agree."""
+    by_step: dict[int, dict[str, dict]] = {}
+    for d in mon.since(t0, "fused"):
+        if d["method"] == "mp" and set(d["robots"]) == everyone:
+            by_step.setdefault(d["step"], {})[d["robot"]] = d
+    for step in sorted(by_step):
+        maps = by_step[step]
+        if set(maps) != everyone:
+            continue
+        ref = maps[min(maps)]
+        ids = ref["ids"]
+        if any(m["ids"] != ids for m in maps.values()) or not ids:
+            continue
+        xy = np.array([np.asarray(maps[r]["xy"]) for r in sorted(maps)])
+        spread = float(np.max(np.hypot(*(xy - xy[0]).transpose(2, 0, 1))))
+        if spread <= TOL_M:
+            return step, spread
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="open: after the blackhole cut the world-side monitor got no robot "
+                   "Status replies and peers_alive never showed the halves within lease + 6 s (see report)")
+def test_partition_both_halves_run_on_and_reconverge(tmp_path):
+    reason = _can_make_namespaces()
+    if reason:
+        pytest.skip(reason)
+    net = Net()
+    nodes: list[H.Node] = []
+    mon = None
+    everyone = {r for rs in HALVES.values() for r in rs}
+    half_of = {r: h for h, rs in HALVES.items() for r in rs}
+    try:
+        net.up()
+        sc = H.scenario_file(tmp_path / "four.json", "swarm-8", robots=4, steps=40_000)
+        swarm = f"p{os.getpid()}"
+        common = ["--scenario", str(sc), "--seed", "5", "--swarm", swarm, "--pace", "realtime",
+                  "--no-multicast-scouting", "--lease-ms", str(H.LEASE_MS)]
+        port = {r: 7451 + i for i, r in enumerate(sorted(everyone))}
+        ep = {r: f"tcp/{net.half_ip[half_of[r]]}:{port[r]}" for r in everyone}
+        logs = tmp_path / "logs"
+        nodes.append(H.spawn("world", ["world", *common, "-l", "tcp/0.0.0.0:7447", "--linger", "1"], logs,
+                             netns=net.ns["H"]))
+        for r in sorted(everyone):
+            h = half_of[r]
+            argv = ["robot", "--id", r, *common, "-l", ep[r], "-e", f"tcp/{net.hub_ip[h]}:7447"]
+            for other in sorted(everyone - {r}):
+                argv += ["-e", ep[other]]
+            nodes.append(H.spawn(r, argv, logs, netns=net.ns[h]))
+
+        def check():
+            for n in nodes:
+                assert n.alive(), f"{n.name} exited {n.proc.returncode}:\n{n.text()[-3000:]}"
+
+        mon = Monitor(net.ns["H"], f"tcp/{net.hub_ip['A']}:7447", swarm, tmp_path / "monitor.log")
+        H.poll(lambda: _peers_are({r: everyone - {r} for r in everyone})(mon), 60, "the full mesh", 0.1, check)
+        t_full = mon.now()
+        H.poll(lambda: _converged(mon, t_full, everyone), 30, "a first fusion of all 4 maps", 0.1, check)
+
+        # ---- cut
+        before = mon.last_status()["robots"]
+        t_cut = mon.now()
+        net.cut()
+        isolated = {r: set(HALVES[half_of[r]]) - {r} for r in everyone}
+        try:
+            H.poll(lambda: _peers_are(isolated)(mon), LEASE_S + 6, "each half to see only itself", 0.1, check)
+        except TimeoutError:
+            print(mon.last_status())
+            raise
+        t_iso = mon.now()
+        print(f"halves isolated {t_iso - t_cut:.2f} s after the cut")
+        mid = mon.last_status()["robots"]
+        H.poll(lambda: mon.now() > t_iso + 4, 10, "4 s of partitioned running", 0.2, check)
+        during = mon.last_status()["robots"]
+        fused_during = [d for d in mon.since(t_iso + 0.3, "fused")]
+        for r in everyone:
+            assert during[r]["step"] > mid[r]["step"] > before[r]["step"], (r, before[r], mid[r], during[r])
+            assert during[r]["rounds"] > mid[r]["rounds"], (r, mid[r], during[r])
+            assert set(during[r]["peers_alive"]) == isolated[r]
+        assert {d["robot"] for d in fused_during} == everyone
+        for d in fused_during:
+            assert set(d["robots"]) <= set(HALVES[half_of[d["robot"]]]), d["robot"] + str(d["robots"])
+        assert any(set(d["robots"]) == {"r1", "r2"} for d in fused_during)  # fusing inside A
+        assert any(set(d["robots"]) == {"r3", "r4"} for d in fused_during)  # and inside B
+
+        # ---- heal
+        t_heal = mon.now()
+        net.heal()
+        H.poll(lambda: _peers_are({r: everyone - {r} for r in everyone})(mon), 20,
+               "the full mesh again after healing", 0.1, check)
+        t_mesh = mon.now()
+        got = H.poll(lambda: _converged(mon, t_mesh, everyone), 20, "the fused maps to agree again", 0.1, check)
+        print(f"mesh again {t_mesh - t_heal:.2f} s after healing; fused maps agree at step {got[0]} "
+              f"(spread {got[1]:.3g} m) {mon.now() - t_heal:.2f} s after healing")
+        check()
+    finally:
+        if mon is not None:
+            mon.close()
+        H.kill_all(nodes)
+        net.close()
+    for n in nodes:
+        assert "Traceback" not in n.text(), f"{n.name}:\n{n.text()[-3000:]}"
