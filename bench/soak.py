@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     sc = H.scenario_file(work / "soak.json", "swarm-8", robots=args.robots, steps=steps)
     ids = [f"r{i + 1}" for i in range(args.robots)]
-    sw = H.Swarm(work / "logs", str(sc), ids, seed=args.seed, pace=args.pace, linger=5,
+    sw = H.Swarm(work / "logs", str(sc), ids, seed=args.seed, pace=args.pace, linger=args.catch_up,
                  world_args=["--wait-robots", "60"])
     state = {r: work / "state" / r for r in ids}
     extra = {r: (["--state-dir", str(state[r]), "--checkpoint-every", str(args.checkpoint_every)]
@@ -121,10 +121,11 @@ def main(argv: list[str] | None = None) -> int:
           f"work dir {work}", flush=True)
     t0 = time.monotonic()
     try:
-        sw.nodes["world"] = H.spawn("world", ["world", *sw.common(), "-l", sw.world_ep, "--linger", "5",
-                                              *sw.world_args], sw.log_dir)
+        sw.nodes["world"] = H.spawn("world", ["world", *sw.common(), "-l", sw.world_ep, "--linger",
+                                              str(args.catch_up), *sw.world_args], sw.log_dir)
         for r in ids:
             sw.start_robot(r, extra[r])
+        seen: dict = {}
         with sw.client() as c:
             sw.wait_running(c, 1, timeout=90)
             sprayer = Sprayer(sw.world_ep, sw.swarm, ids, args.rogue_rate)
@@ -140,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
                         key = f"{name}#{n.proc.pid}"
                         peak[key] = max(peak.get(key, 0), hwm)
                 world, robots = c.statuses(timeout=1.0)
+                seen.update(robots)
+                robots = dict(seen)  # a robot that finished and exited keeps its last status
                 for r, st in robots.items():
                     last_rej[r] = sum(st.rejected.values())
                     if st.lag_s is not None:
@@ -172,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  t={time.monotonic() - t0:5.0f} s world {world.step if world else '-'}/{steps} "
                           f"robots {[robots[r].step if r in robots else None for r in ids]}", flush=True)
                 for name, n in sw.nodes.items():
-                    if not n.alive() and name != "world":
+                    if not n.alive() and name != "world" and n.proc.returncode != 0:
                         raise RuntimeError(f"{name} exited {n.proc.returncode}:\n{n.text()[-2000:]}")
                 time.sleep(1.0)
     finally:
