@@ -126,12 +126,21 @@ def test_robust_drops_a_5m_outlier_among_5_robots():
     assert np.linalg.norm(mean.positions[0]) > 0.8  # the mean is dragged ~1 m
 
 
-def test_robust_equals_mean_without_outlier_and_with_two_robots():
+def test_robust_without_outlier_weights_robots_by_first_observation_time():
     rng = np.random.default_rng(37)
-    for maps in (robust_scene(rng, outlier=False), scene(rng, robots=2)):
-        fused, mean = RULES["robust"](maps, FusionParams()), RULES["mean"](maps, FusionParams())
-        np.testing.assert_allclose(fused.positions, mean.positions, atol=1e-12)
-        np.testing.assert_allclose(fused.weights, mean.weights, atol=1e-12)
+    p = FusionParams()
+    maps = robust_scene(rng, outlier=False)  # equal first-observation steps: the plain mean
+    fused, mean = RULES["robust"](maps, p), RULES["mean"](maps, p)
+    np.testing.assert_allclose(fused.positions, mean.positions, atol=1e-12)
+    two = scene(rng, robots=2)  # nothing is cut with two robots; inverse-variance time weights
+    fused = RULES["robust"](two, p)
+    shared = [i for i, lid in enumerate(fused.ids) if all(lid in m.ids for m in two)]
+    assert shared
+    for i in shared:
+        t = np.array([m.first_seen[np.searchsorted(m.ids, fused.ids[i])] for m in sorted(two, key=lambda m: m.robot)])
+        w = 1.0 / (p.sigma0 + p.drift * t) ** 2
+        np.testing.assert_allclose(fused.weights[i], w / w.sum(), rtol=1e-12)
+        assert (fused.weights[i][0] > fused.weights[i][1]) == (t[0] < t[1]) or t[0] == t[1]
 
 
 def test_best_takes_the_robot_with_the_smallest_spread():

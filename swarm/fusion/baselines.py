@@ -87,20 +87,29 @@ def robust_keep(stack: Stack, centre: np.ndarray, params: FusionParams) -> np.nd
     return stack.seen & (dist <= params.k * scale[:, None])
 
 
-def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
-    """Outlier-rejecting average of the local estimates (ours, first version).
+def time_weights(stack: Stack, params: FusionParams) -> np.ndarray:
+    """(L, C) inverse-variance weights 1 / (sigma0 + drift * t_c)^2 of the robots that saw each landmark."""
+    sigma = params.sigma0 + params.drift * stack.first_seen.astype(float)
+    return stack.seen / (sigma * sigma)
 
-    Per landmark: centre = geometric median of the robots' local estimates; scale
-    s = median over the robots of their distance to the centre (floored at
-    params.scale_floor); robots farther than params.k * s are dropped and the rest
-    averaged (W = 1/|kept|). With two robots both are equidistant from the centre,
-    so it is the mean. Why not chi-square gating on the published covariances:
-    FastSLAM's landmark covariances are overconfident (NEES in the hundreds), so a
-    gate on them throws out honest robots; a scale taken from the robots' own
-    disagreement adapts to the actual spread. Later versions may reweight instead of
-    cutting, or blend in the particle spread; ``robust_keep`` is the piece to replace.
+
+def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+    """Ours: cut the robots that disagree with the majority, then trust early observations most.
+
+    Per landmark: centre = geometric median of the robots' local estimates (equal
+    weights: no robot can pull it far unless half the robots agree with it);
+    s = median robot distance to the centre, floored at params.scale_floor; robots
+    farther than params.k * s are dropped; the rest are averaged with weights
+    1 / (sigma0 + drift * t_c)^2, t_c the robot's first-observation step (a landmark
+    mapped early carries less accumulated drift - the paper's Table 1 and TMP-CSLAM's
+    premise - but as an explicit error model instead of TMP's reweighting loop, which
+    collapses onto the tightest particle cloud, faulty or not).  Why no chi-square gate on
+    the published covariances: FastSLAM's are overconfident (median NEES in the hundreds),
+    so a gate on them throws out honest robots; the scale taken from the robots' own
+    disagreement adapts to the actual spread.  With two robots nothing is cut (both are
+    equidistant from the centre).  Measurements that chose this: see the README.
     """
     stack = stack_maps(maps, with_particles=False)
     centre, _, iterations = local_median(stack, params)
-    keep = robust_keep(stack, centre, params)
-    return fused_map(stack, keep / keep.sum(axis=1, keepdims=True), iterations)
+    w = robust_keep(stack, centre, params) * time_weights(stack, params)
+    return fused_map(stack, w / w.sum(axis=1, keepdims=True), iterations)

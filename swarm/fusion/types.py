@@ -105,8 +105,17 @@ class FusionParams:
         centre. With honest robots scattered as a 2-D Gaussian (Rayleigh distances)
         k = 2 drops one with probability 2^-4 = 1/16 at little cost, while a robot
         off by more than twice the typical disagreement is cut.
-    scale_floor : robust rule's floor on that scale [m] (robots that agree to within
-        a few cm must not be cut for differing by millimetres).
+    scale_floor : robust rule's floor on that scale [m]. Honest FastSLAM maps drift apart
+        by up to ~1 m without loop closure, so a robot is cut only if it is farther than
+        k * max(s, 1 m) from the centre; measured on swarm-5/byzantine-5 tuning seeds
+        101-105 (README): floors 0.05 / 0.5 / 1.0 m gave honest mean error 0.214 / 0.201 /
+        0.193 m and, with the 5 m offset robot, 0.195 / 0.184 / 0.184 m on the landmarks
+        >= 2 honest robots saw.
+    sigma0, drift : robust rule's error model of a robot's local estimate, sigma_c =
+        sigma0 + drift * t_c [m] with t_c its first-observation step: FastSLAM's landmark
+        error grows with the time of first observation (the paper's Table 1; measured
+        Spearman rho ~0.9 here, ~1 m by step 2000 on paper-square).  The kept robots are
+        averaged with inverse-variance weights 1 / sigma_c^2.
     """
 
     R: int = 5
@@ -117,11 +126,14 @@ class FusionParams:
     warm_start: bool = True
     distance_floor: float = 1e-9
     k: float = 2.0
-    scale_floor: float = 0.05
+    scale_floor: float = 1.0
+    sigma0: float = 0.1
+    drift: float = 5e-4
 
     def __post_init__(self) -> None:
         """Reject meaningless values early."""
-        if self.R < 0 or self.max_iter < 1 or self.tol <= 0 or self.k < 1:
+        if (self.R < 0 or self.max_iter < 1 or self.tol <= 0 or self.k < 1 or self.sigma0 <= 0
+                or self.drift < 0 or self.scale_floor < 0):
             raise ValueError(f"invalid fusion parameters: {self}")
 
 
