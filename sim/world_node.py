@@ -239,6 +239,7 @@ class WorldNode:
         else:
             wall = time.monotonic() - self.t_start if self.t_start else 0.0
             msg = Status(role="world", id="world", pid=os.getpid(), step=k, peers_alive=sorted(self.alive),
+                         rejected=dict(self.admission.rejected),
                          extra={"steps": self.cfg.scenario.steps, "done": self.done, "wall_s": round(wall, 3),
                                 "resumed_from": self.resumed_from,
                                 "pace": "lockstep" if self.cfg.factor is None else self.cfg.factor})

@@ -47,6 +47,16 @@ class FrameLoop:
             gap = self.sequencer.gap()
             if gap is not None:
                 self._fetch(*gap)
+        self._drain()
+
+    def _drain(self) -> None:
+        """After the last step, keep emptying the frame queue (bounded memory), still counting bad messages."""
+        while not self.stop.is_set():
+            try:
+                key, payload = self.frames_q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self._take(key, payload)
 
     def _take(self, key: str, payload: bytes) -> bool:
         """Admit one frame payload and apply every frame now in order; True if any was applied."""
