@@ -36,20 +36,11 @@ class Linearised:
 
 def linearise(pose: np.ndarray, lm: np.ndarray, P: np.ndarray, R: np.ndarray) -> Linearised:
     """Linearise at poses (..., 3) for landmarks (..., 2) with covariances P (..., 2, 2)."""
-    dx = lm[..., 0] - pose[..., 0]
-    dy = lm[..., 1] - pose[..., 1]
-    d2 = dx * dx + dy * dy
-    d = np.sqrt(d2)
-    a, b, c, e = dx / d, dy / d, -dy / d2, dx / d2
-    p, q, r = P[..., 0, 0], P[..., 0, 1], P[..., 1, 1]
-    m00, m01 = a * p + b * q, a * q + b * r
-    m10, m11 = c * p + e * q, c * q + e * r
-    return Linearised(d, wrap_angle(np.arctan2(dy, dx) - pose[..., 2]), a, b, c, e,
-                      m00 * a + m01 * b + R[0, 0], m00 * c + m01 * e + R[0, 1], m10 * c + m11 * e + R[1, 1])
+    return linearise_t(np.moveaxis(pose, -1, 0), np.moveaxis(lm, -1, 0), np.moveaxis(P, (-2, -1), (0, 1)), R)
 
 
 def linearise_t(pose: np.ndarray, lm: np.ndarray, P: np.ndarray, R: np.ndarray) -> Linearised:
-    """``linearise`` with the particle axis last: pose (3, N), lm (2, N), P (2, 2, N)."""
+    """Linearise with the component axes first: pose (3, ...), lm (2, ...), P (2, 2, ...)."""
     dx, dy = lm[0] - pose[0], lm[1] - pose[1]
     d2 = dx * dx + dy * dy
     d = np.sqrt(d2)
