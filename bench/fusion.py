@@ -1,9 +1,18 @@
 """Benchmark: milliseconds per fusion round, per rule, for 2 and 5 robots.
 
 Run with ``python bench/fusion.py`` (from the repo root) [--landmarks 35]
-[--particles 100] [--repeats 30]. Maps are synthetic: 35 landmarks seen by every
-robot, each robot's estimate of a landmark drifted by ~0.5 m, particle clouds of
-0.05-0.4 m spread, random particle weights, float32 positions as on the wire.
+[--particles 100] [--repeats 30] [--steps 3000] [--no-realistic]. Two kinds of maps:
+
+- random: 35 landmarks seen by every robot, each robot's estimate of a landmark
+  drifted by ~0.5 m, particle clouds of 0.05-0.4 m spread, random particle weights,
+  float32 positions as on the wire. No two particles coincide: the worst case for the
+  duplicate merging of ``swarm.fusion.stack``.
+- realistic: real FastSLAM 2.0 summaries (``FastSLAM2.summary``) of the swarm-5
+  scenario after --steps steps (simulated at start-up, ~30 s, nothing cached on disk),
+  the 35 landmarks seen by the most of the robots taking part (the first 2 or all 5 by
+  name), 100 particles each. After resampling most particles carry identical copies
+  of a landmark; the distinct points per landmark and robot are printed.
+
 Prints the median wall time and the median CPU time of the process over the repeats:
 on a shared machine the wall time includes waiting for the CPU, the CPU time does not.
 Target: < 5 ms per round, 5 robots x 100 particles, 35 landmarks.
@@ -11,6 +20,7 @@ Target: < 5 ms per round, 5 robots x 100 particles, 35 landmarks.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -21,6 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from swarm.fusion.rules import RULES, FusionParams  # noqa: E402
 from swarm.fusion.types import RobotMap  # noqa: E402
+
+ROBOT_COUNTS = (2, 5)
 
 
 def synthetic_maps(rng: np.random.Generator, robots: int, landmarks: int,
@@ -40,6 +52,42 @@ def synthetic_maps(rng: np.random.Generator, robots: int, landmarks: int,
     return maps
 
 
+def fastslam_summaries(steps: int, particles: int, seed: int = 1) -> list[RobotMap]:
+    """The swarm-5 robots' ``FastSLAM2.summary`` after ``steps`` steps (one simulation)."""
+    from sim.builtins import builtin
+    from sim.world import World, filter_rng
+    from swarm.filter import FastSLAM2
+
+    sc = dataclasses.replace(builtin("swarm-5"), steps=steps)
+    if sc.params.particles != particles:
+        sc = dataclasses.replace(sc, params=sc.params.replace(particles=particles))
+    world = World(sc, seed)
+    filters = {r.id: FastSLAM2(sc.params, r.start, filter_rng(seed, i), capacity=len(sc.landmarks))
+               for i, r in enumerate(sc.robots)}
+    while not world.done():
+        for rid, frame in world.advance().items():
+            filters[rid].step(frame)
+    return [f.summary(rid) for rid, f in sorted(filters.items())]
+
+
+def restrict(maps: list[RobotMap], landmarks: int) -> list[RobotMap]:
+    """The maps cut to the ``landmarks`` ids seen by the most of them (ties: lower id)."""
+    ids, count = np.unique(np.concatenate([m.ids for m in maps]), return_counts=True)
+    keep = np.sort(ids[np.lexsort((ids, -count))[:landmarks]])
+    out = []
+    for m in maps:
+        rows = np.flatnonzero(np.isin(m.ids, keep))
+        out.append(RobotMap(m.robot, m.weights, m.ids[rows], m.positions[rows],
+                            m.covariances[rows], m.first_seen[rows]))
+    return out
+
+
+def distinct_points(maps: list[RobotMap]) -> np.ndarray:
+    """Number of distinct particle positions of every (robot, landmark) pair."""
+    return np.array([len(np.unique(m.positions[l], axis=0)) for m in maps
+                     for l in range(m.ids.size)])
+
+
 def time_rule(rule, maps: list[RobotMap], params: FusionParams,
               repeats: int) -> tuple[float, float]:
     """(wall, CPU) median time of ``rule(maps, params)`` in ms over ``repeats``."""
@@ -53,18 +101,39 @@ def time_rule(rule, maps: list[RobotMap], params: FusionParams,
     return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
 
 
-def run(landmarks: int, particles: int, repeats: int, seed: int = 0) -> None:
-    """Print a table: rule x robots -> median wall (CPU) ms per round."""
-    rng = np.random.default_rng(seed)
+def table(title: str, maps: dict[int, list[RobotMap]], repeats: int) -> None:
+    """Print rule x robots -> median wall (CPU) ms per round."""
     params = FusionParams()
-    robot_counts = (2, 5)
-    maps = {c: synthetic_maps(rng, c, landmarks, particles) for c in robot_counts}
+    print(title)
+    print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}" for c in maps))
+    for name, rule in RULES.items():
+        cells = [time_rule(rule, m, params, repeats) for m in maps.values()]
+        print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}" for wall, cpu in cells))
+
+
+def run(landmarks: int, particles: int, repeats: int, steps: int, realistic: bool = True,
+        seed: int = 0) -> None:
+    """Print the tables for the random and (if ``realistic``) the FastSLAM maps."""
+    rng = np.random.default_rng(seed)
+    random_maps = {c: synthetic_maps(rng, c, landmarks, particles) for c in ROBOT_COUNTS}
     print(f"{landmarks} landmarks, {particles} particles/robot, {repeats} repeats: "
           "ms per fusion round, median wall (CPU)")
-    print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}" for c in robot_counts))
-    for name, rule in RULES.items():
-        cells = [time_rule(rule, maps[c], params, repeats) for c in robot_counts]
-        print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}" for wall, cpu in cells))
+    table("random maps", random_maps, repeats)
+    if not realistic:
+        return
+    t0 = time.perf_counter()
+    everyone = fastslam_summaries(steps, particles)
+    real = {c: restrict(everyone[:c], landmarks) for c in ROBOT_COUNTS}
+    for c, maps in real.items():
+        d = distinct_points(maps)
+        seen_by = np.bincount(np.unique(np.concatenate([m.ids for m in maps]),
+                                        return_counts=True)[1])
+        print(f"swarm-5 step {steps}, {c} robots: {sum(m.ids.size for m in maps)} "
+              f"(robot, landmark) pairs, landmarks seen by 1..{c} robots {seen_by[1:].tolist()}; "
+              f"distinct points per pair median {np.median(d):.0f} mean {d.mean():.1f} "
+              f"max {d.max()}")
+    table(f"realistic maps (FastSLAM 2.0, simulated in {time.perf_counter() - t0:.0f} s)",
+          real, repeats)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -73,8 +142,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--landmarks", type=int, default=35)
     parser.add_argument("--particles", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--no-realistic", dest="realistic", action="store_false")
     args = parser.parse_args(argv)
-    run(args.landmarks, args.particles, args.repeats)
+    run(args.landmarks, args.particles, args.repeats, args.steps, args.realistic)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ import numpy as np
 from swarm.fusion.baselines import best, gm, mean, robust
 from swarm.fusion.stack import Stack, fused_map, stack_maps
 from swarm.fusion.types import FusedMap, FusionParams, RobotMap
-from swarm.fusion.weiszfeld import rowdot, weiszfeld
+from swarm.fusion.weiszfeld import weiszfeld
 from swarm.fusion.workspace import Workspace
 
 Rule = Callable[[Sequence[RobotMap], FusionParams], FusedMap]
@@ -51,19 +51,27 @@ def tmp_initial_weights(seen: np.ndarray, first_seen: np.ndarray, a: float) -> n
     return e / e.sum(axis=1, keepdims=True)  # eqs. 17-19
 
 
-def median_distances(px: np.ndarray, py: np.ndarray, particle_w: np.ndarray,
-                     median: np.ndarray, scratch: np.ndarray | None = None) -> np.ndarray:
+def median_distances(px: np.ndarray, py: np.ndarray, own_w: np.ndarray, segments: np.ndarray,
+                     seen: np.ndarray, median: np.ndarray,
+                     scratch: np.ndarray | None = None) -> np.ndarray:
     """D[c] = sum_i w[c, i] |z[c, i] - O| per landmark and robot (eq. 9), (L, C) [m].
 
-    px, py : (L, C*N) particle coordinates [m]; particle_w : (L, C, N) each robot's
-    own normalised particle weights; median : (L, 2) the medians O [m];
-    scratch : optional (>= 2, >= L, C*N) float buffers.
+    px, py : (L, P) coordinates of the union of the robots' particles [m], robot by
+    robot; own_w : (L, P) each point's normalised particle weight in its own robot, 0 on
+    padding; segments : (L, C) flat index (into the (L, P) planes) of robot c's first
+    point in row l (the next robot's start where c has no points, up to L P);
+    seen : (L, C) which robots have points; median : (L, 2) the medians O [m];
+    scratch : optional (>= 2, >= L, P) float buffers. 0 where not seen.
     """
     d, t = scratch[:2, : px.shape[0]] if scratch is not None else np.empty((2,) + px.shape)
     np.square(np.subtract(px, median[:, :1], out=d), out=d)
     np.square(np.subtract(py, median[:, 1:], out=t), out=t)
     np.sqrt(np.add(d, t, out=d), out=d)
-    return rowdot(particle_w, d.reshape(particle_w.shape))  # eq. 9
+    flat = np.multiply(d, own_w, out=d).ravel()
+    if segments[-1, -1] >= flat.size:  # trailing robots without points: one zero more
+        flat = np.append(flat, 0.0)
+    sums = np.add.reduceat(flat, segments.ravel()).reshape(seen.shape)  # eq. 9
+    return np.where(seen, sums, 0.0)
 
 
 def inverse_distance_weights(distances: np.ndarray, seen: np.ndarray,
@@ -76,13 +84,11 @@ def inverse_distance_weights(distances: np.ndarray, seen: np.ndarray,
     return inv / inv.sum(axis=1, keepdims=True)  # eqs. 13-14
 
 
-def _centred_particles(stack: Stack, rows: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(px, py) (Lm, C*N) of the shared landmarks' particles, centred per landmark."""
-    pts = stack.points[rows]
+def _centred_particles(stack: Stack, rows: np.ndarray, n_p: int) -> tuple[np.ndarray, ...]:
+    """(px, py) (Lm, n_p) of the shared landmarks' particles, centred per landmark."""
+    pts = stack.points[rows, :n_p]
     centre = stack.local[rows].sum(axis=1) / stack.seen[rows].sum(axis=1)[:, None]
-    px = (pts[..., 0] - centre[:, 0, None, None]).reshape(rows.size, -1)
-    py = (pts[..., 1] - centre[:, 1, None, None]).reshape(rows.size, -1)
-    return px, py, centre
+    return pts[..., 0] - centre[:, :1], pts[..., 1] - centre[:, 1:], centre
 
 
 def _weighted_mean(px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -91,34 +97,75 @@ def _weighted_mean(px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:
     return xy / w.sum(axis=1)[:, None]
 
 
+def _reweight(stack: Stack, rows: np.ndarray, initial: np.ndarray,
+              params: FusionParams) -> tuple[np.ndarray, np.ndarray]:
+    """R median reweightings of the landmarks ``rows`` (all shared), one batch.
+
+    A landmark whose median came out exactly (bitwise) as in the previous reweighting
+    iteration is at a fixed point: its D, hence its W, repeat exactly, so every later
+    iteration would repeat too. It leaves the batch, its remaining iterations counted
+    as repeats (common: after one reweighting most medians sit on a robot's collapsed
+    particle cloud and stay there).
+    Returns (W (m, C), iterations (m,)).
+    """
+    n_p = int(stack.sizes[rows].max())
+    px, py, _ = _centred_particles(stack, rows, n_p)
+    own_w, owner = stack.particle_w[rows, :n_p], stack.owner[rows, :n_p]
+    seen, counts = stack.seen[rows], stack.counts[rows]
+    weights, out_w = initial[rows], initial[rows]
+    iterations = np.zeros(rows.size, dtype=np.int64)
+    active = np.arange(rows.size)
+    workspace, median, previous = Workspace.reused(*px.shape), None, None
+    for r in range(params.R):
+        if r == 0 or fixed.any():  # (re)index the layout of the active rows
+            m, n_c = seen.shape
+            segments = np.arange(m)[:, None] * n_p + np.cumsum(counts, axis=1) - counts
+            flat_owner = owner + n_c * np.arange(m)[:, None]
+        wt = np.take(weights, flat_owner) * own_w  # eq. 8
+        if median is None or not params.warm_start:  # start at the weighted mean
+            median = _weighted_mean(px, py, wt)
+        median, steps = weiszfeld(px, py, wt, median, params.tol, params.max_iter,
+                                  params.newton, workspace)  # eqs. 6-7
+        # Eq. 9 weights the distances with wt = W[c] w[c, i]; used with W_median = 1/D
+        # alone the robot weights would flip every iteration (W' ~ 1/W). With eq. 11's
+        # product W[c] * W_median the W[c] cancels, so D uses each robot's own
+        # normalised particle weights w[c, i], and W = 1/D normalised (DESIGN.md s. 1).
+        distances = median_distances(px, py, own_w, segments, seen, median,
+                                     workspace.scratch)  # eq. 9
+        weights = inverse_distance_weights(distances, seen, params.distance_floor)
+        out_w[active], iterations[active] = weights, iterations[active] + steps
+        fixed = np.zeros(1, dtype=bool)
+        if previous is not None and r + 1 < params.R:
+            fixed = np.all(median == previous, axis=1)
+            if fixed.any():
+                iterations[active[fixed]] += steps[fixed] * (params.R - 1 - r)
+                keep = np.flatnonzero(~fixed)
+                if keep.size == 0:
+                    break
+                active, median, weights = active[keep], median[keep], weights[keep]
+                px, py, own_w, owner = px[keep], py[keep], own_w[keep], owner[keep]
+                seen, counts = seen[keep], counts[keep]
+        previous = median
+    return out_w, iterations
+
+
 def mposterior_weights(stack: Stack, initial: np.ndarray,
                        params: FusionParams) -> tuple[np.ndarray, np.ndarray]:
     """Robot weights after R median reweightings (eqs. 6-14), and iterations used.
 
     stack : the round's stacked maps; initial : (L, C) initial robot weights.
+    The shared landmarks go through one batched median per reweighting iteration,
+    padded to the largest landmark's point count (splitting them into a small and a
+    large batch by count was measured slower: the cost of a Weiszfeld pass is mostly
+    numpy call overhead, and a second batch doubles it).
     Returns (W (L, C), iterations (L,) Weiszfeld steps summed over the R medians).
     """
     weights = initial.copy()
     iterations = np.zeros(stack.ids.size, dtype=np.int64)
-    rows = np.flatnonzero(stack.shared)
-    if rows.size == 0 or params.R == 0:
+    shared = np.flatnonzero(stack.shared)
+    if shared.size == 0 or params.R == 0:
         return weights, iterations
-    px, py, _ = _centred_particles(stack, rows)
-    own_w, seen = stack.particle_w[rows], stack.seen[rows]
-    workspace, wt, median = Workspace.reused(*px.shape), np.empty(own_w.shape), None
-    for _ in range(params.R):
-        np.multiply(weights[rows][:, :, None], own_w, out=wt)  # eq. 8
-        if median is None or not params.warm_start:  # start at the weighted mean
-            median = _weighted_mean(px, py, wt.reshape(px.shape))
-        median, steps = weiszfeld(px, py, wt.reshape(px.shape), median, params.tol,
-                                  params.max_iter, params.newton, workspace)  # eqs. 6-7
-        # Eq. 9 weights the distances with wt = W[c] w[c, i]; used with W_median = 1/D
-        # alone the robot weights would flip every iteration (W' ~ 1/W). With eq. 11's
-        # product W[c] * W_median the W[c] cancels, so D uses each robot's own
-        # normalised particle weights w[c, i], and W = 1/D normalised (DESIGN.md s. 1).
-        distances = median_distances(px, py, own_w, median, workspace.scratch)  # eq. 9
-        weights[rows] = inverse_distance_weights(distances, seen, params.distance_floor)
-        iterations[rows] += steps
+    weights[shared], iterations[shared] = _reweight(stack, shared, initial, params)
     return weights, iterations
 
 
