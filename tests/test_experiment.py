@@ -19,7 +19,7 @@ def test_interval_and_paired_statistics():
 def test_experiment_cli_on_byzantine(tmp_path):
     out = tmp_path / "exp"
     res = subprocess.run([sys.executable, "-m", "swarm.cli.main", "experiment", "--scenario", "byzantine-5",
-                          "--seeds", "2", "--steps", "600", "--fusion", "mp,robust", "--jobs", "2", "--out", str(out)],
+                          "--seeds", "2", "--steps", "900", "--fusion", "mp,robust", "--jobs", "2", "--out", str(out)],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     data = json.loads((out / "experiment.json").read_text())
