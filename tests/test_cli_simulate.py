@@ -80,3 +80,14 @@ def test_bad_input_is_one_line_exit_2(tmp_path, args, word):
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and word in lines[0] and "Traceback" not in res.stderr
+
+
+def test_nn_association_reports_precision_and_recall(tmp_path):
+    out = tmp_path / "nn"
+    res = cslam("simulate", "--steps", "3200", "--seed", "2", "--association", "nn", "--fusion", "mp,robust",
+                "--no-plots", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["association"]["mode"] == "nn" and m["association"]["rounds"] > 0
+    assert m["association"]["precision"] >= 0.95 and m["association"]["recall"] >= 0.95
+    assert m["methods"]["mp"]["landmark_rmse_m"] < 3.0
