@@ -76,15 +76,32 @@ def row_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return 0.5 * (lo + hi)
 
 
-def robust_keep(stack: Stack, centre: np.ndarray, params: FusionParams) -> np.ndarray:
-    """(L, C) bool: the robots within k * s of the centre, s their median distance to it.
+def robust_keep(stack: Stack, params: FusionParams) -> np.ndarray:
+    """(L, C) bool: the robots that agree with the consensus of the others (leave-one-out).
 
-    centre : (L, 2) [m]; s is floored at params.scale_floor [m]. At least half of the
-    robots are always kept (their distance is <= s <= k s for k >= 1).
+    For every landmark seen by >= 3 robots and every robot c that saw it: centre = geometric
+    median of the *other* robots' local estimates, s = their median distance to it (floored
+    at params.scale_floor [m]); c is kept if it is within params.k * s of that centre.  Leaving
+    c out keeps an outlier from inflating the scale it is judged by.  Landmarks seen by one or
+    two robots keep everyone (two robots cannot outvote each other); a landmark whose robots
+    would all be dropped keeps all.  One batched median per robot (a loop over robots only).
     """
-    dist = np.linalg.norm(stack.local - centre[:, None, :], axis=2)
-    scale = np.maximum(row_median(dist, stack.seen), params.scale_floor)
-    return stack.seen & (dist <= params.k * scale[:, None])
+    keep = stack.seen.copy()
+    rows = np.flatnonzero(stack.seen.sum(axis=1) >= 3)
+    for c in range(stack.seen.shape[1]):
+        r = rows[stack.seen[rows, c]]
+        if not r.size:
+            continue
+        others = stack.seen[r].copy()
+        others[:, c] = False
+        centre, _ = geometric_median(stack.local[r], others.astype(float), params.tol, params.max_iter,
+                                     newton=params.newton)
+        spread = np.linalg.norm(stack.local[r] - centre[:, None, :], axis=2)
+        scale = np.maximum(row_median(spread, others), params.scale_floor)
+        keep[r, c] = np.linalg.norm(stack.local[r, c] - centre, axis=1) <= params.k * scale
+    none = ~keep.any(axis=1)
+    keep[none] = stack.seen[none]
+    return keep
 
 
 def time_weights(stack: Stack, params: FusionParams) -> np.ndarray:
@@ -96,10 +113,10 @@ def time_weights(stack: Stack, params: FusionParams) -> np.ndarray:
 def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
     """Ours: cut the robots that disagree with the majority, then trust early observations most.
 
-    Per landmark: centre = geometric median of the robots' local estimates (equal
-    weights: no robot can pull it far unless half the robots agree with it);
-    s = median robot distance to the centre, floored at params.scale_floor; robots
-    farther than params.k * s are dropped; the rest are averaged with weights
+    Per landmark, a robot is dropped when it is farther than params.k * s from the
+    geometric median of the other robots' local estimates, s their median distance to it
+    (floored at params.scale_floor; ``robust_keep``: equal weights, so no robot can pull
+    the centre unless the others agree with it); the rest are averaged with weights
     1 / (sigma0 + drift * t_c)^2, t_c the robot's first-observation step (a landmark
     mapped early carries less accumulated drift - the paper's Table 1 and TMP-CSLAM's
     premise - but as an explicit error model instead of TMP's reweighting loop, which
@@ -110,6 +127,5 @@ def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> F
     equidistant from the centre).  Measurements that chose this: see the README.
     """
     stack = stack_maps(maps, with_particles=False)
-    centre, _, iterations = local_median(stack, params)
-    w = robust_keep(stack, centre, params) * time_weights(stack, params)
-    return fused_map(stack, w / w.sum(axis=1, keepdims=True), iterations)
+    w = robust_keep(stack, params) * time_weights(stack, params)
+    return fused_map(stack, w / w.sum(axis=1, keepdims=True))

@@ -101,16 +101,16 @@ class FusionParams:
     warm_start : start each reweighting iteration's median from the previous median
         instead of the weighted mean (same answer within tol, fewer iterations).
     distance_floor : guard on D [m] (a robot whose particles all sit on O).
-    k : robust rule's cut-off (>= 1), in units of the robots' median distance to the
-        centre. With honest robots scattered as a 2-D Gaussian (Rayleigh distances)
-        k = 2 drops one with probability 2^-4 = 1/16 at little cost, while a robot
-        off by more than twice the typical disagreement is cut.
+    k : robust rule's cut-off (>= 1), in units of the other robots' median distance to
+        their own geometric median (leave-one-out). Measured on byzantine-5 tuning seeds
+        101-113 (README): k = 2 / 3 gave fused errors 0.266 / 0.246 m with the 5 m offset
+        robot and 0.203 / 0.199 m without it; honest swarm-5 0.198 / 0.193 m.
     scale_floor : robust rule's floor on that scale [m]. Honest FastSLAM maps drift apart
         by up to ~1 m without loop closure, so a robot is cut only if it is farther than
-        k * max(s, 1 m) from the centre; measured on swarm-5/byzantine-5 tuning seeds
-        101-105 (README): floors 0.05 / 0.5 / 1.0 m gave honest mean error 0.214 / 0.201 /
-        0.193 m and, with the 5 m offset robot, 0.195 / 0.184 / 0.184 m on the landmarks
-        >= 2 honest robots saw.
+        k * max(s, 1 m) from the others' centre; measured (with the earlier, not
+        leave-one-out cut at k = 2) on swarm-5/byzantine-5 tuning seeds 101-105: floors
+        0.05 / 0.5 / 1.0 m gave honest mean error 0.214 / 0.201 / 0.193 m and, with the 5 m
+        offset robot, 0.195 / 0.184 / 0.184 m on the landmarks >= 2 honest robots saw.
     sigma0, drift : robust rule's error model of a robot's local estimate, sigma_c =
         sigma0 + drift * t_c [m] with t_c its first-observation step: FastSLAM's landmark
         error grows with the time of first observation (the paper's Table 1; measured
@@ -125,7 +125,7 @@ class FusionParams:
     newton: bool = True
     warm_start: bool = True
     distance_floor: float = 1e-9
-    k: float = 2.0
+    k: float = 3.0
     scale_floor: float = 1.0
     sigma0: float = 0.1
     drift: float = 5e-4
