@@ -79,28 +79,32 @@ def row_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def robust_keep(stack: Stack, params: FusionParams) -> np.ndarray:
     """(L, C) bool: the robots that agree with the consensus of the others (leave-one-out).
 
-    For every landmark seen by >= 3 robots and every robot c that saw it: centre = geometric
-    median of the *other* robots' local estimates, s = their median distance to it (floored
-    at params.scale_floor [m]); c is kept if it is within params.k * s of that centre.  Leaving
-    c out keeps an outlier from inflating the scale it is judged by.  Landmarks seen by one or
-    two robots keep everyone (two robots cannot outvote each other); a landmark whose robots
-    would all be dropped keeps all.  One batched median per robot (a loop over robots only).
+    For every landmark seen by >= 3 robots and every robot c that saw it: centre = the
+    medoid of the *other* robots' local estimates (the one of them with the smallest sum of
+    distances to the rest: a robust centre, exact on data points, no iteration), s = their
+    median distance to it (floored at params.scale_floor [m]); c is kept if it is within
+    params.k * s of that centre.  Leaving c out keeps an outlier from inflating the scale it
+    is judged by.  Landmarks seen by one or two robots keep everyone (two robots cannot
+    outvote each other); a landmark whose robots would all be dropped keeps all.
     """
-    keep = stack.seen.copy()
-    rows = np.flatnonzero(stack.seen.sum(axis=1) >= 3)
-    for c in range(stack.seen.shape[1]):
-        r = rows[stack.seen[rows, c]]
-        if not r.size:
-            continue
-        others = stack.seen[r].copy()
-        others[:, c] = False
-        centre, _ = geometric_median(stack.local[r], others.astype(float), params.tol, params.max_iter,
-                                     newton=params.newton)
-        spread = np.linalg.norm(stack.local[r] - centre[:, None, :], axis=2)
-        scale = np.maximum(row_median(spread, others), params.scale_floor)
-        keep[r, c] = np.linalg.norm(stack.local[r, c] - centre, axis=1) <= params.k * scale
+    seen = stack.seen
+    L, C = seen.shape
+    pair = seen[:, :, None] & seen[:, None, :]
+    D = np.where(pair, np.linalg.norm(stack.local[:, :, None] - stack.local[:, None, :], axis=3), 0.0)
+    total = D.sum(axis=1)  # (L, C): sum of distances from robot j to every robot
+    loo = total[:, None, :] - D  # (L, c, j): ... to every robot but c
+    candidate = seen[:, None, :] & ~np.eye(C, dtype=bool)[None]
+    medoid = np.argmin(np.where(candidate, loo, np.inf), axis=2)  # (L, C): centre of the others of c
+    keep = seen.copy()
+    voted = seen.sum(axis=1) >= 3
+    for c in range(C):  # a loop over robots only
+        others = seen & (np.arange(C) != c)[None]
+        d = np.take_along_axis(D, np.repeat(medoid[:, c][:, None, None], C, axis=1), axis=2)[:, :, 0]  # (L, C)
+        scale = np.maximum(row_median(d, others), params.scale_floor)
+        rows = seen[:, c] & voted
+        keep[rows, c] = d[rows, c] <= params.k * scale[rows]
     none = ~keep.any(axis=1)
-    keep[none] = stack.seen[none]
+    keep[none] = seen[none]
     return keep
 
 
