@@ -51,6 +51,7 @@ class WorldConfig:
     linger_s: float = 10.0
     resume: bool = False
     resume_wait_s: float = 10.0
+    source: object | None = None  # stepping source instead of ``World`` (``swarm.node.dataset.DatasetWorld``)
 
 
 class WorldNode:
@@ -58,7 +59,7 @@ class WorldNode:
 
     def __init__(self, session: zenoh.Session, cfg: WorldConfig) -> None:
         sc = cfg.scenario
-        self.session, self.cfg, self.world = session, cfg, World(sc, cfg.seed)
+        self.session, self.cfg, self.world = session, cfg, cfg.source or World(sc, cfg.seed)
         self.ids = sc.robot_ids()
         self.archive: dict[str, list[bytes]] = {r: [] for r in self.ids}
         self.traj = np.zeros((len(self.ids), sc.steps + 1, 3))
@@ -144,18 +145,26 @@ class WorldNode:
         self._log(f"resumed: re-simulated {target} steps (robots at {robot_steps})")
 
     def _advance(self, publish: bool) -> int:
-        """One world step: truth, CommGraph, frames into the archive (and out, if ``publish``)."""
+        """One world step: truth, CommGraph, frames into the archive (and out, if ``publish``).
+
+        A dataset source gives each robot a list of frames per step (possibly empty).
+        """
         frames = self.world.advance()
         k = self.world.step
         self.traj[:, k] = [self.world.poses[r] for r in self.ids]
         if publish and self.cfg.scenario.comm_range is not None:
             self.graph_pub.put(encode(self._graph(k)))
         for r in self.ids:
-            payload = encode(SensorFrame.from_frame(frames[r]))
-            self.archive[r].append(payload)
-            if publish:
-                self.pubs[r].put(payload)
+            for frame in frames[r] if isinstance(frames[r], list) else [frames[r]]:
+                payload = encode(SensorFrame.from_frame(frame))
+                self.archive[r].append(payload)
+                if publish:
+                    self.pubs[r].put(payload)
         return k
+
+    def _behind(self) -> list[str]:
+        """Live robots that have not acked every frame sent to them (frame numbers = archive length)."""
+        return sorted(r for r in self.alive if self.acked[r] < len(self.archive[r]))
 
     def _graph(self, k: int) -> CommGraph:
         """Pairs of robots within comm_range of each other at step k (true poses, as in-process)."""
@@ -172,8 +181,8 @@ class WorldNode:
         while not self.world.done() and not self.stop.is_set():
             k = self._advance(publish=True)
             if self.cfg.factor is None:
-                if not self._wait(lambda: all(self.acked[r] >= k for r in self.alive), self.cfg.step_timeout_s):
-                    self._log(f"step {k}: no StepDone from {sorted(r for r in self.alive if self.acked[r] < k)} "
+                if not self._wait(lambda: not self._behind(), self.cfg.step_timeout_s):
+                    self._log(f"step {k}: no StepDone from {self._behind()} "
                               f"after {self.cfg.step_timeout_s:g} s, going on")
             else:
                 self._wait(lambda: False, t0 + k * p.dt / self.cfg.factor - time.monotonic())

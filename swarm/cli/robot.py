@@ -29,10 +29,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
     from protocol.transport import add_zenoh_args
     from swarm.node.config import add_run_args
+    from swarm.node.dataset import add_dataset_args
 
     p = sub.add_parser("robot", help="run one robot: filter its frames, exchange and fuse maps over Zenoh")
     p.add_argument("--id", required=True, help="robot id (one of the scenario's robots)")
     add_run_args(p)
+    add_dataset_args(p)
     p.add_argument("--publish-every", type=int, default=None, help="steps between map publications (default fuse_every)")
     p.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds (default: scenario's, 40)")
     p.add_argument("--fusion", default="mp,tmp", help="comma-separated fusion methods or 'none' (default mp,tmp)")
@@ -60,13 +62,27 @@ def config_from_args(args):
     from swarm.cli.simulate import parse_methods
     from swarm.node.config import RobotConfig, load_scenario, parse_fault, parse_pace, with_fault
 
-    sc = load_scenario(args.scenario, args.steps, args.fuse_every)
+    dataset = None
+    if getattr(args, "dataset", None) is not None:
+        import dataclasses
+
+        from swarm.node.dataset import fuse_every_s, parse, plan
+
+        if args.fuse_every is not None and args.fuse_every < 1:
+            raise UsageError("--fuse-every must be >= 1")
+        p = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every))
+        sc = p.scenario
+        if args.id in p.robot:
+            dataset = p.robot[args.id]
+            sc = dataclasses.replace(sc, steps=dataset.frames)  # our frames, numbered 1..N
+    else:
+        sc = load_scenario(args.scenario, args.steps, args.fuse_every)
     ids = sc.robot_ids()
     if args.id not in ids:
         raise UsageError(f"robot {args.id!r} is not in scenario {sc.name} (robots: {', '.join(ids)})")
     if args.fault:
         sc = with_fault(sc, parse_fault(args.id, args.fault))
-    fuse_every = sc.params.fuse_every
+    fuse_every = sc.params.fuse_every if dataset is None else (args.fuse_every or 80)
     publish_every = args.publish_every or fuse_every
     if publish_every < 1:
         raise UsageError("--publish-every must be >= 1")
@@ -79,7 +95,7 @@ def config_from_args(args):
                        fuse_every, parse_pace(args.pace) is None, wait_peers_s=args.wait_peers,
                        peer_ttl_s=args.peer_ttl, state_dir=args.state_dir,
                        checkpoint_every=args.checkpoint_every, resume=args.resume,
-                       world_timeout_s=args.world_timeout)
+                       world_timeout_s=args.world_timeout, dataset=dataset)
 
 
 def run(args) -> int:

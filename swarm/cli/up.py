@@ -12,6 +12,10 @@ checkpoint when it has one, else from scratch: the world's archive has every fra
 most N times in all; without it a dead child ends the run with exit code 1.
 ``--fault RID=SPEC`` gives robot RID ``cslam robot --fault SPEC`` (and the collected
 metrics treat RID as faulty).
+``--dataset mrclam:DIR`` (optionally ``--duration SECONDS``): the world replays the run's
+frames on the 0.025 s tick clock (``--pace`` factor = dataset seconds per wall second) and
+the outputs are ``cslam simulate --dataset``'s (see ``swarm.node.dataset``); in lockstep the
+maps equal the in-process replay's.
 """
 from __future__ import annotations
 
@@ -32,11 +36,16 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="built-in name or JSON file (default paper-square)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--steps", type=int, default=None, help="override the scenario's step count")
+    p.add_argument("--dataset", default=None, metavar="mrclam:DIR",
+                   help="the world replays a real dataset (UTIAS MRCLAM run folder) instead of a scenario; "
+                        "--pace factor = dataset seconds per wall second")
+    p.add_argument("--duration", type=float, default=None, help="dataset: replay only the first SECONDS")
     p.add_argument("--pace", default="lockstep", help="realtime | <factor> | lockstep (default lockstep)")
     p.add_argument("--swarm", default=None, help="swarm name (default up<pid>)")
     p.add_argument("--out", default="out/up", help="output directory (default out/up)")
     p.add_argument("--fusion", default="mp,tmp", help="comma-separated fusion methods or 'none' (default mp,tmp)")
-    p.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds (default: scenario's)")
+    p.add_argument("--fuse-every", type=int, default=None,
+                   help="steps between fusion rounds (default: scenario's; datasets: 0.025 s ticks, default 80 = 2 s)")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds (default none)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="force the progress bar on/off")
@@ -52,8 +61,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def _argv(args, sc_steps: int | None, swarm: str) -> list[str]:
-    out = ["--scenario", args.scenario, "--seed", str(args.seed), "--swarm", swarm, "--pace", args.pace,
-           "--no-multicast-scouting"]
+    out = ["--seed", str(args.seed), "--swarm", swarm, "--pace", args.pace, "--no-multicast-scouting"]
+    if args.dataset is not None:
+        out += ["--dataset", args.dataset]
+        return out + (["--duration", repr(args.duration)] if args.duration is not None else [])
+    out += ["--scenario", args.scenario]
     return out + (["--steps", str(sc_steps)] if sc_steps is not None else [])
 
 
@@ -66,7 +78,19 @@ def run(args) -> int:
     from swarm.node.config import parse_fault, with_fault
     from swarm.report.files import prepare_dir, write_json
 
-    sc = load_scenario(args.scenario, args.steps, args.fuse_every)
+    dataset = None
+    if args.dataset is not None:
+        from swarm.cli.errors import UsageError
+        from swarm.node.dataset import fuse_every_s, parse, plan
+
+        if args.fuse_every is not None and args.fuse_every < 1:
+            raise UsageError("--fuse-every must be >= 1")
+        if args.steps is not None:
+            raise UsageError("--steps does not apply to --dataset (use --duration SECONDS)")
+        dataset = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every))
+        sc = dataset.scenario
+    else:
+        sc = load_scenario(args.scenario, args.steps, args.fuse_every)
     parse_pace(args.pace)
     faults = _faults(args.fault, sc)
     for f in faults.values():
@@ -96,7 +120,7 @@ def run(args) -> int:
                                   "pids": {c.name: c.proc.pid for c in children}})
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        return _follow(args, sc, methods, swarm, world_ep, children, out)
+        return _follow(args, sc, methods, swarm, world_ep, children, out, dataset)
     finally:
         stop_all(children)
 
@@ -118,7 +142,7 @@ def _raise_interrupt(*_):
     raise KeyboardInterrupt
 
 
-def _follow(args, sc, methods, swarm, world_ep, children, out) -> int:
+def _follow(args, sc, methods, swarm, world_ep, children, out, dataset=None) -> int:
     from protocol.transport import TransportError
     from swarm.cli.progress import progress_bar
     from swarm.node.upwatch import Watcher
@@ -135,6 +159,10 @@ def _follow(args, sc, methods, swarm, world_ep, children, out) -> int:
         except TransportError as exc:
             print(f"cslam up: {exc}", file=sys.stderr)
             return 1
+    if dataset is not None:
+        from swarm.node.dataset import build_result
+
+        res = build_result(dataset, res)
     wall = time.perf_counter() - t0
     _write(res, statuses, wall, out, not args.no_plots)
     print(f"cslam up: {sc.steps} steps with {len(sc.robots)} robots in {wall:.1f} s; outputs in {out}/",

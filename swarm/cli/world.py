@@ -9,9 +9,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
     from protocol.transport import add_zenoh_args
     from swarm.node.config import add_run_args
+    from swarm.node.dataset import add_dataset_args
 
     p = sub.add_parser("world", help="simulate the world and publish every robot's frames over Zenoh")
     add_run_args(p)
+    add_dataset_args(p)
     p.add_argument("--wait-robots", type=float, default=30.0, help="seconds to wait for every robot (default 30)")
     p.add_argument("--step-timeout", type=float, default=60.0,
                    help="lockstep: seconds to wait for the robots' StepDone before going on (default 60)")
@@ -33,9 +35,19 @@ def run(args) -> int:
     from sim.world_node import WorldConfig, WorldNode
     from swarm.node.config import load_scenario, parse_pace
 
-    sc = load_scenario(args.scenario, args.steps)
+    source = None
+    if args.dataset is not None:
+        from swarm.cli.errors import UsageError
+        from swarm.node.dataset import DatasetWorld, parse, plan
+
+        if args.resume:
+            raise UsageError("--resume is not supported with --dataset")
+        source = DatasetWorld(plan(parse(args.dataset), args.duration))
+        sc = source.scenario
+    else:
+        sc = load_scenario(args.scenario, args.steps)
     cfg = WorldConfig(sc, args.seed, args.swarm, parse_pace(args.pace), args.wait_robots,
-                      args.step_timeout, args.linger, args.resume, args.resume_wait)
+                      args.step_timeout, args.linger, args.resume, args.resume_wait, source)
     quiet_zenoh()
     with open_session(options_from_args(args)) as session:
         node = WorldNode(session, cfg)

@@ -104,6 +104,7 @@ class RobotConfig:
     checkpoint_every: int = 100
     resume: bool = False
     world_timeout_s: float = 600.0
+    dataset: object | None = None  # swarm.node.dataset.RobotPlan: frames of a dataset, rounds by tick
 
     @property
     def steps(self) -> int:

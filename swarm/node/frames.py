@@ -32,6 +32,10 @@ class FrameLoop:
 
     def _filter_loop(self) -> None:
         idle_since = time.monotonic()
+        if self.cfg.dataset is not None and self.sequencer.next_step == 1:
+            self._rounds(0, 0.0, self.filter.pose_estimate())  # rounds before our first frame
+            if self.cfg.steps == 0:
+                self.recorder.filter_done = True
         if self.catchup is not None:
             self._fetch(self.sequencer.next_step, self.cfg.steps)
         while not self.stop.is_set() and not self.recorder.filter_done:
@@ -100,14 +104,33 @@ class FrameLoop:
         print(f"cslam robot {self.cfg.robot}: resumed at step {c['resumed_from']}, caught up "
               f"{c['catchup_steps']} steps in {c['catchup_s']:.3f} s", file=sys.stderr, flush=True)
 
+    def _rounds(self, n: int, t: float, pose: np.ndarray) -> None:
+        """Dataset: the fusion rounds that follow our frame ``n``, keyed by their ticks."""
+        for tick in self.cfg.dataset.rounds_after.get(n, ()):
+            own = self.filter.summary(self.cfg.robot)
+            self._publish_map(tick, t, pose, own)
+            self.recorder.local_map(tick, self.filter.local_map())
+            if self.recorder.methods:
+                self.fusion.submit(tick, own)
+
     def _apply(self, frame) -> None:
-        """One filter step; publish/record/fuse as the step asks; StepDone in lockstep."""
+        """One filter step; publish/record/fuse as the step asks; StepDone in lockstep.
+
+        Dataset: ``frame.step`` is our frame number; the filter gets the tick (from ``t``)
+        and the rounds after this frame run (``swarm.node.dataset``).
+        """
         cfg, k = self.cfg, frame.step
+        if cfg.dataset is not None:
+            from swarm.node.dataset import filter_frame
+
+            frame = filter_frame(frame)
         self.filter.step(frame)
         pose = self.filter.pose_estimate()
         self.recorder.pose(k, pose)
-        record = cfg.is_record_step(k)
-        if cfg.is_publish_step(k):
+        record = cfg.dataset is None and cfg.is_record_step(k)
+        if cfg.dataset is not None:
+            self._rounds(k, frame.t, pose)
+        elif cfg.is_publish_step(k):
             own = self.filter.summary(cfg.robot)
             self._publish_map(k, frame.t, pose, own)
             if record:
@@ -115,6 +138,8 @@ class FrameLoop:
                 if self.recorder.methods:
                     self.fusion.submit(k, own)
         if k == cfg.steps:
+            if cfg.dataset is not None:  # simulate_dataset's final map: after every frame
+                self.recorder.final_map(self.filter.local_map())
             self.recorder.duplicates_dropped = self.filter.duplicates_dropped
             self.recorder.filter_done = True
         if cfg.state_dir and cfg.checkpoint_every > 0 and k % cfg.checkpoint_every == 0:

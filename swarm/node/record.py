@@ -33,6 +33,7 @@ class Recorder:
         self.filter_done = False
         self.fusion_done_step = 0
         self.first_fused: dict[str, int] = {}
+        self.last_fusion_step: int | None = None  # step of the last fusion round (default: the last step)
         self._lock = threading.Lock()
 
     def pose(self, step: int, pose: np.ndarray) -> None:
@@ -45,6 +46,11 @@ class Recorder:
         with self._lock:
             self.record_steps.append(step)
             self.local.append((np.asarray(m.ids, np.int64), np.asarray(m.xy, np.float64)))
+            self.final_local = m
+
+    def final_map(self, m: LocalMap) -> None:
+        """The final local map, not at a record step (datasets: the map after the last frame)."""
+        with self._lock:
             self.final_local = m
 
     def fused_map(self, step: int, method: str, f: FusedMap) -> None:
@@ -63,7 +69,7 @@ class Recorder:
     def done(self, want_fusion: bool) -> bool:
         """True once the last step is filtered and (if fusing) its fusion round is recorded."""
         with self._lock:
-            last = len(self.traj) - 1
+            last = len(self.traj) - 1 if self.last_fusion_step is None else self.last_fusion_step
             return self.filter_done and (not want_fusion or self.fusion_done_step >= last)
 
     def message(self, done: bool) -> RobotResult:

@@ -58,10 +58,17 @@ class RobotNode(FrameLoop):
         sc = cfg.scenario
         spec = sc.robots[cfg.index]
         self.session, self.cfg = session, cfg
-        self.filter = FastSLAM2(sc.params, spec.start, filter_rng(cfg.seed, cfg.index),
+        motion = None
+        if cfg.dataset is not None:  # as swarm.dataset_run.simulate_dataset
+            from swarm.motion import UnicycleModel
+
+            motion = UnicycleModel()
+        self.filter = FastSLAM2(sc.params, spec.start, filter_rng(cfg.seed, cfg.index), motion=motion,
                                 capacity=len(sc.landmarks))
         fusing = bool(cfg.methods) and cfg.honest and len(sc.robots) > 1
         self.recorder = Recorder(cfg.robot, cfg.steps, spec.start, cfg.methods if fusing else ())
+        if cfg.dataset is not None:
+            self.recorder.last_fusion_step = cfg.dataset.last_round
         self.admission, self.frame_admission = Admission(cfg.swarm), Admission(cfg.swarm)
         self.counters = Counters(f"cslam robot {cfg.robot}")
         self.sequencer, self.peers = FrameSequencer(), PeerMaps(cfg.robot, cfg.peer_ttl_s)
@@ -91,8 +98,13 @@ class RobotNode(FrameLoop):
         self.checkpoint_step = step
         self.fusion.catching_up.set()
         rec = self.recorder
-        if rec.methods and self.cfg.is_record_step(step) and step not in rec.fused[rec.methods[0]]:
-            self.fusion.submit(step, self.filter.summary(self.cfg.robot))  # its round was cut short
+        if self.cfg.dataset is not None:
+            rounds = self.cfg.dataset.rounds_after.get(step, ())
+        else:
+            rounds = (step,) if self.cfg.is_record_step(step) else ()
+        for k in rounds:
+            if rec.methods and k not in rec.fused[rec.methods[0]]:
+                self.fusion.submit(k, self.filter.summary(self.cfg.robot))  # its round was cut short
         self._log(f"resumed from the checkpoint of step {step}")
 
     def is_done(self) -> bool:
