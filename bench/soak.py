@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm as H  # noqa: E402
+from bench import swarm_service as H  # noqa: E402
 
 
 def has_resume() -> bool:

@@ -9,7 +9,7 @@ connects explicitly to the world and to every other robot (multicast off, lease 
 The run is paced in real time (``--pace realtime``) so nobody waits for lockstep acks.
 The cut is a blackhole route both ways (in A to B's subnet, in B to A's subnet): the
 world still reaches everybody, the halves do not reach each other. (Zenoh peers do not
-relay for other peers, so the world is no bridge.) A monitor (``bench/swarm.py monitor``,
+relay for other peers, so the world is no bridge.) A monitor (``bench/swarm_service.py monitor``,
 a client of the world run inside H) prints the fused maps and status samples.
 
 Asserted:
@@ -38,7 +38,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm as H  # noqa: E402
+from bench import swarm_service as H  # noqa: E402
 
 HALVES = {"A": ["r1", "r2"], "B": ["r3", "r4"]}
 TOL_M = 0.5  # fused maps of the robots at one fusion step, after healing
@@ -109,10 +109,10 @@ def _can_make_namespaces() -> str | None:
 
 
 class Monitor:
-    """Reads the JSON lines of a ``bench/swarm.py monitor`` process in a thread."""
+    """Reads the JSON lines of a ``bench/swarm_service.py monitor`` process in a thread."""
 
     def __init__(self, netns: str, endpoint: str, swarm: str, log: Path) -> None:
-        cmd = ["ip", "netns", "exec", netns, sys.executable, str(H.REPO / "bench" / "swarm.py"), "monitor",
+        cmd = ["ip", "netns", "exec", netns, sys.executable, str(H.REPO / "bench" / "swarm_service.py"), "monitor",
                "--connect", endpoint, "--swarm", swarm, "--interval", "0.25"]
         self.err = open(log, "wb")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err, text=True, cwd=str(H.REPO))

@@ -34,7 +34,7 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm as H  # noqa: E402
+from bench import swarm_service as H  # noqa: E402
 from protocol import keys  # noqa: E402
 from protocol.codec import decode, encode  # noqa: E402
 from protocol.messages import MapSummary, SensorFrame, StepDone  # noqa: E402

@@ -1,4 +1,4 @@
-"""Scale targets of issue 4, as bounded process runs (numbers in bench/swarm.py).
+"""Scale targets of issue 4, as bounded process runs (numbers in bench/swarm_service.py).
 
 - ``cslam up --scenario paper-square --pace 10`` runs the full 4500 steps (11.25 s of
   paced world time) to completion: exit 0, metrics.json with 4500 steps, every robot's
@@ -19,7 +19,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm as H  # noqa: E402
+from bench import swarm_service as H  # noqa: E402
 
 
 @pytest.mark.slow

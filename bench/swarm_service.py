@@ -1,6 +1,6 @@
 """Swarm benchmarks (issue 4 targets) and the process harness the swarm tests share.
 
-Run from the repo root: ``python bench/swarm.py [--only a,b,c,d,e] [--quick]``.
+Run from the repo root: ``python bench/swarm_service.py [--only a,b,c,d,e] [--quick]``.
 
 (a) map-publish -> peer-fused latency, p50/p99. Method (from outside, no node
     instrumentation): a client session connected to the world subscribes to
@@ -28,7 +28,7 @@ Run from the repo root: ``python bench/swarm.py [--only a,b,c,d,e] [--quick]``.
 The harness (``Swarm``, ``Client``, ``spawn``, ``cold_status``...) starts ``cslam world``
 and ``cslam robot`` as subprocesses with explicit tcp endpoints and multicast off,
 optionally inside a network namespace (``ip netns exec``), and kills them in ``close``.
-``python bench/swarm.py monitor --connect EP --swarm S`` prints JSON lines of
+``python bench/swarm_service.py monitor --connect EP --swarm S`` prints JSON lines of
 maps/fused maps/status seen through EP (used inside namespaces by the partition test).
 """
 from __future__ import annotations
