@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.swarm_service import cmdline, descendants
 from protocol import keys
 from protocol.messages import Status
 from protocol.transport import ZenohOptions, free_tcp_port, loopback_endpoint, open_session
@@ -28,26 +29,8 @@ from swarm.runner import simulate
 CLI = [sys.executable, "-m", "swarm.cli.main"]
 
 
-def _descendants(pid: int) -> list[int]:
-    """Every live descendant of ``pid`` (via /proc), children first."""
-    parents: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            parents.setdefault(ppid, []).append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        kids = parents.get(todo.pop(), [])
-        out += kids
-        todo += kids
-    return out
-
-
 def _kill_all(procs: list[subprocess.Popen]) -> None:
-    pids = [p.pid for p in procs] + [d for p in procs for d in _descendants(p.pid)]
+    pids = [p.pid for p in procs] + [d for p in procs for d in descendants(p.pid)]
     for pid in pids:
         try:
             os.kill(pid, signal.SIGKILL)
@@ -55,13 +38,6 @@ def _kill_all(procs: list[subprocess.Popen]) -> None:
             pass
     for p in procs:
         p.wait(timeout=10)
-
-
-def _cmdline(pid: int) -> list[str]:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
-    except OSError:
-        return []
 
 
 def test_up_lockstep_equals_simulate(tmp_path):
@@ -150,8 +126,8 @@ def test_up_reports_a_child_that_dies(tmp_path):
         deadline, victim = time.monotonic() + 30, None
         while victim is None:
             assert time.monotonic() < deadline and proc.poll() is None, "robot r2 never started"
-            victim = next((p for p in _descendants(proc.pid) if "r2" in _cmdline(p)[-40:] and
-                           "robot" in _cmdline(p)), None)
+            victim = next((p for p in descendants(proc.pid) if "r2" in cmdline(p)[-40:] and
+                           "robot" in cmdline(p)), None)
             time.sleep(0.1)
         time.sleep(2.0)  # let the run get going
         os.kill(victim, signal.SIGKILL)
@@ -160,4 +136,4 @@ def test_up_reports_a_child_that_dies(tmp_path):
         _kill_all([proc])
     assert proc.returncode != 0
     assert "r2 exited early with code -9" in err
-    assert not [p for p in _descendants(proc.pid)]
+    assert not [p for p in descendants(proc.pid)]

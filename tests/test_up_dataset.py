@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.swarm_service import cmdline, descendants
 from swarm.dataset_run import simulate_dataset
 from swarm.node.dataset import DatasetWorld, filter_frame, plan
 from swarm.report.summary import build_metrics
@@ -30,37 +31,13 @@ CLI = [sys.executable, "-m", "swarm.cli.main"]
 ROBOTS = ["r1", "r2", "r3", "r4", "r5"]
 
 
-def _descendants(pid: int) -> list[int]:
-    parents: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            parents.setdefault(ppid, []).append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        kids = parents.get(todo.pop(), [])
-        out += kids
-        todo += kids
-    return out
-
-
 def _kill_all(proc: subprocess.Popen) -> None:
-    for pid in [proc.pid] + _descendants(proc.pid):
+    for pid in [proc.pid] + descendants(proc.pid):
         try:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
     proc.wait(timeout=10)
-
-
-def _cmdline(pid: int) -> list[str]:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
-    except OSError:
-        return []
 
 
 def _up(out: Path, *extra: str, timeout: float = 90) -> str:
@@ -147,8 +124,8 @@ def test_up_dataset_respawns_a_killed_robot(tmp_path, reference):
         deadline, victim = time.monotonic() + 30, None
         while victim is None:
             assert time.monotonic() < deadline and proc.poll() is None, "robot r3 never started"
-            victim = next((p for p in _descendants(proc.pid) if "r3" in _cmdline(p)[-40:] and
-                           "robot" in _cmdline(p)), None)
+            victim = next((p for p in descendants(proc.pid) if "r3" in cmdline(p)[-40:] and
+                           "robot" in cmdline(p)), None)
             time.sleep(0.1)
         while not (out / "state" / "r3.ckpt").exists():
             assert time.monotonic() < deadline and proc.poll() is None, "r3 never checkpointed"
