@@ -86,7 +86,7 @@ def run(args) -> int:
         wall = time.perf_counter() - t0
     metrics = build_metrics(res, wall)
     write_outputs(res, metrics, out, plots=not args.no_plots)
-    _print_summary(metrics, out)
+    print_summary(metrics, out)
     return 0
 
 
@@ -119,7 +119,8 @@ def run_dataset(args):
     return res, time.perf_counter() - t0
 
 
-def _print_summary(metrics: dict, out) -> None:
+def print_summary(metrics: dict, out) -> None:
+    """A table of every method's final landmark RMSE and post-rendezvous error, and where the files are."""
     from rich.console import Console
     from rich.table import Table
 

@@ -164,20 +164,22 @@ def _follow(args, sc, methods, swarm, world_ep, children, out, dataset=None) -> 
 
         res = build_result(dataset, res)
     wall = time.perf_counter() - t0
-    _write(res, statuses, wall, out, not args.no_plots)
-    print(f"cslam up: {sc.steps} steps with {len(sc.robots)} robots in {wall:.1f} s; outputs in {out}/",
-          file=sys.stderr)
+    from swarm.cli.simulate import print_summary
+
+    print_summary(_write(res, statuses, wall, out, not args.no_plots), out)
     return 0
 
 
-def _write(res, statuses: dict, wall: float, out, plots: bool) -> None:
+def _write(res, statuses: dict, wall: float, out, plots: bool) -> dict:
+    """Write the outputs of ``simulate`` plus status.json and maps.npz; returns the metrics."""
     import numpy as np
 
     from swarm.report.files import write_json
     from swarm.report.summary import build_metrics
     from swarm.report.write import write_outputs
 
-    write_outputs(res, build_metrics(res, wall), out, plots=plots)
+    metrics = build_metrics(res, wall)
+    write_outputs(res, metrics, out, plots=plots)
     write_json(out / "status.json", statuses)
     arrays = {}
     for rid, m in res.final_local.items():
@@ -186,3 +188,4 @@ def _write(res, statuses: dict, wall: float, out, plots: bool) -> None:
         for rid, f in per.items():
             arrays[f"fused_{method}_{rid}_ids"], arrays[f"fused_{method}_{rid}_xy"] = f.ids, f.positions
     np.savez(out / "maps.npz", **arrays)
+    return metrics
