@@ -66,17 +66,17 @@ class Cooperation:
             self.inbox[a][b] = (k, published[b])
         cache: dict[tuple, dict[str, FusedMap]] = {}
         for rid in self.honest:
-            own = filters[rid].summary(rid)
+            own = published[rid]  # an honest robot publishes its own local map
             peers = self.inbox[rid]
-            key = (rid, k) if not peers else tuple(sorted([(rid, k)] + [(q, s) for q, (s, _) in peers.items()]))
+            key = tuple(sorted([(rid, k)] + [(q, s) for q, (s, _) in peers.items()]))
             if key not in cache:
-                cache[key] = self._fuse_all([own] + [m for _, m in peers.values()], k)
+                cache[key] = self._fuse_all([own] + [m for _, m in peers.values()])
             self._note_pairs(rid, own, peers, k)
             for method, fused in cache[key].items():
                 self.latest[method][rid] = fused
                 self.curves[method][rid].append(map_errors(fused.ids, fused.positions, self.scenario.landmarks))
 
-    def _fuse_all(self, maps: list[RobotMap], k: int) -> dict[str, FusedMap]:
+    def _fuse_all(self, maps: list[RobotMap]) -> dict[str, FusedMap]:
         """Fuse ``maps`` with every method (after cross-robot association)."""
         maps = [m for m in maps if len(m.ids)] or maps[:1]
         if self.association == "id":
