@@ -66,14 +66,15 @@ def refine_proposal(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, R: np.ndarr
     we use the identical Kalman form (matrix inversion lemma, ``rangebearing.pose_update``),
     which never inverts the nearly singular pose covariance left by the previous sample.
     """
-    xv, Pv = ps.pose.T, ps.pose_cov.transpose(1, 2, 0)  # particle axis last (see rangebearing)
+    xv, Pv = ps.pose.T, np.ascontiguousarray(ps.pose_cov.transpose(1, 2, 0))  # particle axis last
     for k, j in enumerate(ids):
         lin = rb.linearise_t(xv, ps.lm_mean[:, j].T, ps.lm_cov[:, j].transpose(1, 2, 0), R)
         nu_r, nu_b = rb.innovation(z[k], lin)
         xv, Pv = rb.pose_update(xv, Pv, lin, nu_r, nu_b)
     xv = np.ascontiguousarray(xv.T)
     xv[:, 2] = wrap_angle(xv[:, 2])
-    return xv, np.ascontiguousarray(Pv.transpose(2, 0, 1))
+    Pv = Pv.transpose(2, 0, 1)
+    return xv, 0.5 * (Pv + Pv.transpose(0, 2, 1))
 
 
 def pose_delta(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -7,15 +7,14 @@ gives the same quantities as matrices (and is what the Jacobian tests check).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from swarm.geometry import wrap_angle
 
 
-@dataclass(frozen=True)
-class Linearised:
+class Linearised(NamedTuple):
     """h(pose, lm) and its Jacobians at a linearisation point, per component (shape (...)).
 
     zr, zb : predicted range [m] and bearing [rad] (eq. 4).
@@ -80,8 +79,7 @@ def pose_update(xv: np.ndarray, Pv: np.ndarray, lin: Linearised, nu_r: np.ndarra
     i00, i01, i11 = t11 / det, -t01 / det, t00 / det
     g0, g1 = h0 * i00 + h1 * i01, h0 * i01 + h1 * i11
     xv = xv + g0 * nu_r + g1 * nu_b
-    Pv = Pv - (g0[:, None] * h0[None] + g1[:, None] * h1[None])
-    return xv, 0.5 * (Pv + Pv.transpose(1, 0, 2))
+    return xv, Pv - (g0[:, None] * h0[None] + g1[:, None] * h1[None])  # symmetric up to rounding
 
 
 def feature_update(mean: np.ndarray, P: np.ndarray, lin: Linearised, nu_r: np.ndarray, nu_b: np.ndarray):
