@@ -9,7 +9,7 @@ from swarm.fusion.rules import (RULES, FusionParams, median_distances, mp_initia
                                 mposterior_weights)
 from swarm.fusion.stack import stack_maps
 from swarm.fusion.types import RobotMap, local_estimates
-from test_fusion_rules import loop_reference
+from test_fusion_rules import assert_rule_matches_loop
 
 TIGHT = FusionParams(tol=1e-10, max_iter=1000)
 
@@ -137,17 +137,7 @@ def test_merged_rules_equal_the_slow_loop_on_duplicate_heavy_maps(rule):
     rng = np.random.default_rng(64)
     maps = duplicate_scene(rng, robots=3, landmarks=6, fewest=2)  # the loop has no D floor
     params = FusionParams(R=3, a=1e-3, tol=1e-11, max_iter=2000)
-    if rule == "mp":
-        initial = lambda seen, lid: np.full(len(seen), 1.0 / len(seen))  # noqa: E731
-    else:
-        def initial(seen, lid):
-            t = np.array([m.first_seen[list(m.ids).index(lid)] for m in seen], dtype=float)
-            e = np.exp(-params.a * (t - t.min()))
-            return e / e.sum()
-    ids, ref = loop_reference(maps, initial, params)
-    fused = RULES[rule](maps, params)
-    np.testing.assert_array_equal(fused.ids, ids)
-    np.testing.assert_allclose(fused.positions, ref, atol=1e-6)
+    assert_rule_matches_loop(rule, maps, params)
 
 
 def test_mposterior_weights_merged_equal_unmerged_per_landmark():

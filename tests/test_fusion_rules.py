@@ -197,22 +197,33 @@ def loop_reference(maps, initial, params):
     return np.array(ids), out
 
 
+
+def initial_weights(rule: str, a: float):
+    """The loop reference's initial robot weights: MP 1/|C| (eq. 10), TMP softmax(-a t) (eqs. 17-19)."""
+    if rule == "mp":
+        return lambda seen, lid: np.full(len(seen), 1.0 / len(seen))
+
+    def tmp_initial(seen, lid):
+        t = np.array([m.first_seen[list(m.ids).index(lid)] for m in seen], dtype=float)
+        e = np.exp(-a * (t - t.min()))
+        return e / e.sum()
+
+    return tmp_initial
+
+
+def assert_rule_matches_loop(rule: str, maps, params) -> None:
+    """The batched rule equals the slow per-landmark loop reference on ``maps``."""
+    ids, ref = loop_reference(maps, initial_weights(rule, params.a), params)
+    fused = RULES[rule](maps, params)
+    np.testing.assert_array_equal(fused.ids, ids)
+    np.testing.assert_allclose(fused.positions, ref, atol=1e-6)
+
 @pytest.mark.parametrize("rule", ["mp", "tmp"])
 def test_batched_rules_equal_a_slow_per_landmark_loop(rule):
     rng = np.random.default_rng(41)
     maps = scene(rng, robots=3, landmarks=8)
     params = FusionParams(R=3, a=1e-3, tol=1e-11, max_iter=2000)
-    if rule == "mp":
-        initial = lambda seen, lid: np.full(len(seen), 1.0 / len(seen))  # noqa: E731
-    else:
-        def initial(seen, lid):
-            t = np.array([m.first_seen[list(m.ids).index(lid)] for m in seen], dtype=float)
-            e = np.exp(-params.a * (t - t.min()))
-            return e / e.sum()
-    ids, ref = loop_reference(maps, initial, params)
-    fused = RULES[rule](maps, params)
-    np.testing.assert_array_equal(fused.ids, ids)
-    np.testing.assert_allclose(fused.positions, ref, atol=1e-6)
+    assert_rule_matches_loop(rule, maps, params)
 
 
 def test_collapsed_cloud_on_the_median_is_guarded():
