@@ -272,3 +272,31 @@ def test_e_world_and_two_robots_run_secured(material, tmp_path):
             f.close()
     assert codes == {"world": 0, "r1": 0, "r2": 0}, {n: (tmp_path / f"{n}.log").read_text()[-400:] for n in procs}
     assert "published 100 of 100 steps" in (tmp_path / "world.log").read_text()
+
+
+def test_up_secure_equals_simulate_and_needs_material_for_every_robot(material, tmp_path):
+    """``cslam up --secure DIR``: every child on tls/, the same maps as the in-process run."""
+    import numpy as np
+
+    from swarm.node.config import load_scenario
+    from swarm.runner import simulate
+
+    d, swarm = material
+    out = tmp_path / "up"
+    proc = subprocess.run(CMD + ["up", "--scenario", "paper-square", "--seed", "2", "--steps", "200",
+                                 "--swarm", swarm, "--secure", str(d), "--out", str(out), "--no-plots",
+                                 "--no-progress", "--timeout", "90"], capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = json.loads((out / "run.json").read_text())
+    assert all(ep.startswith("tls/127.0.0.1:") for ep in run["endpoints"].values()), run["endpoints"]
+    res = simulate(load_scenario("paper-square", 200), 2, ["mp", "tmp"])
+    got = np.load(out / "maps.npz")
+    for rid, m in res.final_local.items():
+        assert np.array_equal(got[f"local_{rid}_xy"], m.xy)
+    # material without r2: refused before anything starts (usage error, exit 2)
+    partial = tmp_path / "partial"
+    make_material(partial, ["r1"], swarm=swarm)
+    bad = subprocess.run(CMD + ["up", "--scenario", "paper-square", "--steps", "10", "--secure", str(partial),
+                                "--out", str(tmp_path / "bad")], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "no key material for robots ['r2']" in bad.stderr, bad.stderr
+    assert not (tmp_path / "bad").exists()

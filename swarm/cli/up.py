@@ -12,6 +12,9 @@ checkpoint when it has one, else from scratch: the world's archive has every fra
 most N times in all; without it a dead child ends the run with exit code 1.
 ``--fault RID=SPEC`` gives robot RID ``cslam robot --fault SPEC`` (and the collected
 metrics treat RID as faulty).
+``--secure DIR`` (material of ``cslam certs DIR`` naming every robot of the scenario):
+every child speaks TLS with mutual authentication, user/password and the access policy on
+tls/127.0.0.1, and ``up`` itself follows the run as the ``cli`` node.
 ``--dataset mrclam:DIR`` (optionally ``--duration SECONDS``): the world replays the run's
 frames on the 0.025 s tick clock (``--pace`` factor = dataset seconds per wall second) and
 the outputs are ``cslam simulate --dataset``'s (see ``swarm.node.dataset``); in lockstep the
@@ -54,6 +57,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--respawn", type=int, default=0, metavar="N",
                    help="restart robots that die before the end, at most N times in all (default 0)")
     p.add_argument("--peer-ttl", type=float, default=10.0, help="robots' --peer-ttl (default 10 s)")
+    p.add_argument("--secure", metavar="DIR", default=None,
+                   help="run every node secured with the `cslam certs DIR` material (TLS + mTLS, "
+                        "user/password, access control)")
     p.add_argument("--fault", action="append", default=[], metavar="RID=SPEC",
                    help="robot RID publishes corrupted maps (cslam robot --fault SPEC); repeatable")
     p.set_defaults(run=run)
@@ -69,8 +75,25 @@ def _argv(args, sc_steps: int | None, swarm: str) -> list[str]:
     return out + (["--steps", str(sc_steps)] if sc_steps is not None else [])
 
 
+def _check_secure(directory: str, sc) -> None:
+    """UsageError unless ``directory`` holds material for every robot of ``sc``."""
+    from protocol.security import SecurityError, load_manifest
+    from swarm.cli.errors import UsageError
+
+    try:
+        manifest = load_manifest(directory)
+    except SecurityError as exc:
+        raise UsageError(f"--secure: {exc}") from None
+    missing = [r for r in sc.robot_ids() if r not in manifest["robots"]]
+    if missing:
+        raise UsageError(f"--secure {directory}: no key material for robots {missing} (it has "
+                         f"{manifest['robots']}); make it with `cslam certs {directory} --robots "
+                         f"{','.join(sc.robot_ids())} --force`")
+
+
 def run(args) -> int:
     """Start the children, follow the run, collect, write; 1 if a child died or time ran out."""
+    from protocol.security import tls_endpoint
     from protocol.transport import free_tcp_port, loopback_endpoint
     from swarm.cli.simulate import parse_methods
     from swarm.node.config import load_scenario, parse_pace
@@ -96,6 +119,8 @@ def run(args) -> int:
     for f in faults.values():
         sc = with_fault(sc, parse_fault(*f))
     methods = parse_methods(args.fusion, len(sc.robots) < 2)
+    if args.secure is not None:
+        _check_secure(args.secure, sc)
     out = prepare_dir(args.out)
     state = Path(args.state_dir) if args.state_dir else out / "state"
     state.mkdir(parents=True, exist_ok=True)
@@ -103,11 +128,14 @@ def run(args) -> int:
         old.unlink()
     swarm = args.swarm or f"up{os.getpid()}"
     common = _argv(args, args.steps, swarm)
-    world_ep = loopback_endpoint(free_tcp_port())
+    endpoint = loopback_endpoint if args.secure is None else tls_endpoint
+    if args.secure is not None:
+        common += ["--secure", str(Path(args.secure).resolve())]
+    world_ep = endpoint(free_tcp_port())
     eps = {"world": world_ep}
     children = [spawn("world", ["world", *common, "-l", world_ep, "--linger", "60"], out / "logs")]
     for rid in sc.robot_ids():
-        eps[rid] = loopback_endpoint(free_tcp_port())
+        eps[rid] = endpoint(free_tcp_port())
         argv = ["robot", "--id", rid, *common, "-l", eps[rid], "-e", world_ep,
                 "--fusion", ",".join(methods) or "none", "--state-dir", str(state),
                 "--checkpoint-every", str(args.checkpoint_every), "--peer-ttl", str(args.peer_ttl)]
@@ -150,7 +178,7 @@ def _follow(args, sc, methods, swarm, world_ep, children, out, dataset=None) -> 
     t0 = time.perf_counter()
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
     with contextlib.ExitStack() as stack:
-        watch = Watcher(stack, swarm, world_ep, children, sc, args.respawn)
+        watch = Watcher(stack, swarm, world_ep, children, sc, args.respawn, args.secure)
         update = stack.enter_context(progress_bar(sc.steps, f"{sc.name} seed {args.seed} (swarm)", args.progress))
         if not watch.until_done(update, deadline):
             return 1

@@ -23,14 +23,18 @@ class ChildDied(Exception):
 
 
 class Watcher:
-    """Client session connected to the world's endpoint, plus the children it must watch."""
+    """Client session connected to the world's endpoint, plus the children it must watch.
+
+    ``secure_dir``: `cslam certs` material; the session is then the secured ``cli`` node.
+    """
 
     def __init__(self, stack: contextlib.ExitStack, swarm: str, world_ep: str, children: list[Child],
-                 sc: Scenario, respawns: int = 0) -> None:
+                 sc: Scenario, respawns: int = 0, secure_dir: str | None = None) -> None:
         self.swarm, self.children, self.sc = swarm, children, sc
         self.respawns_left = respawns
         self.done_robots: set[str] = set()
-        opts = ZenohOptions(mode="client", connect=(world_ep,), multicast_scouting=False)
+        opts = ZenohOptions(mode="client", connect=(world_ep,), multicast_scouting=False,
+                            secure_dir=secure_dir, secure_node="cli", secure_swarm=swarm)
         deadline = time.monotonic() + OPEN_DEADLINE_S
         while True:
             self.check_children()
