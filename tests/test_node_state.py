@@ -54,3 +54,65 @@ def test_fuse_round_skips_empty_maps_and_orders_peers():
         assert list(f.ids) == [0, 1, 2] and tuple(f.robots) == ("r1", "r2")
     alone = fuse_round(_map("r1", [], rng), {}, ("mp",), FusionParams())
     assert len(alone["mp"].ids) == 0
+
+
+class _ArchiveSession:
+    """Narrow fake of ``zenoh.Session.get`` for the frame archive: the world has published ``frames``."""
+
+    def __init__(self, swarm: str, robot: str, frames: list[bytes]) -> None:
+        from protocol import keys
+
+        self.key, self.frames, self.spans = keys.frame_archive(swarm, robot), frames, []
+
+    def get(self, selector: str, **_):
+        from types import SimpleNamespace
+
+        from protocol import keys
+
+        key, _, params = selector.partition("?")
+        assert key == self.key
+        lo, hi = keys.parse_archive_parameters(params)  # raises on a span the world would refuse
+        self.spans.append((lo, hi))
+        sample = lambda b: SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: b))  # noqa: E731
+        return [SimpleNamespace(ok=sample(b)) for b in self.frames[max(lo, 1) - 1:hi]]
+
+
+def test_fetch_asks_the_archive_in_chunks_and_stops_where_the_world_is():
+    """A robot far behind (a resume, 250 000 steps to go) fetches in FETCH_CHUNK spans, in order,
+    up to the world's last published step, then stops asking (regression: one query for the
+    whole remaining run exceeded MAX_ARCHIVE_SPAN and killed the filter thread in the soak)."""
+    from protocol.codec import encode
+    from protocol.messages import SensorFrame
+    from sim.world import World
+    from swarm.node import frames as frames_mod
+    from swarm.node.config import RobotConfig, load_scenario
+    from swarm.node.robot import RobotNode
+
+    sc = load_scenario("paper-square", 250_000)
+    world, published = World(sc, 3), 4500
+    payloads = [encode(SensorFrame.from_frame(world.advance()["r1"])) for _ in range(published)]
+    node = RobotNode(None, RobotConfig("r1", 0, sc, 3, "t", (), 40, 40, False))
+    node.session = fake = _ArchiveSession("t", "r1", payloads)
+    applied: list[int] = []
+    node._apply = lambda frame: applied.append(frame.step)
+    node._fetch(node.sequencer.next_step, sc.steps)
+    chunk = frames_mod.FETCH_CHUNK
+    assert applied == list(range(1, published + 1))
+    assert all(hi - lo + 1 <= chunk for lo, hi in fake.spans), fake.spans
+    # each query starts at the step the filter needs next; the last one brought nothing: stop
+    assert [lo for lo, _ in fake.spans] == [*range(1, published + 1, chunk), published + 1]
+
+
+def test_a_failing_filter_thread_stops_the_node_and_marks_it_failed(capsys):
+    from swarm.node.config import RobotConfig, load_scenario
+    from swarm.node.robot import RobotNode
+
+    node = RobotNode(None, RobotConfig("r1", 0, load_scenario("paper-square", 10), 3, "t", (), 40, 40, False))
+
+    def broken():
+        raise RuntimeError("boom")
+
+    node._filter_loop = broken
+    node._filter_main()
+    assert node.filter_failed and node.stop.is_set()
+    assert "filter thread failed at step 0" in capsys.readouterr().err

@@ -25,6 +25,7 @@ from swarm.fusion.types import RobotMap
 
 IDLE_POLL_S = 0.5  # no frame for this long: ask the archive for what may have been missed
 ARCHIVE_TIMEOUT_S = 2.0
+FETCH_CHUNK = 2000  # steps per archive query (one query may span < keys.MAX_ARCHIVE_SPAN)
 
 
 class FrameLoop:
@@ -79,9 +80,24 @@ class FrameLoop:
         return bool(ready)
 
     def _fetch(self, lo: int, hi: int) -> None:
-        """Ask the world's archive for steps lo..hi and take every frame it returns."""
-        if lo > hi or self.recorder.filter_done:
-            return
+        """Ask the world's archive for steps lo..hi, at most FETCH_CHUNK steps per query.
+
+        Goes on while the queries move ``next_step`` on and stops at the first one that
+        does not (the world has published no further yet). A resumed robot's catch-up
+        ends with the first fetch that brought frames.
+        """
+        got_any = False
+        while lo <= hi and not self.recorder.filter_done and not self.stop.is_set():
+            before = self.sequencer.next_step
+            got_any |= self._fetch_span(lo, min(hi, lo + FETCH_CHUNK - 1)) > 0
+            if self.sequencer.next_step <= before:
+                break
+            lo = self.sequencer.next_step
+        if got_any and self.catchup is not None and "catchup_s" not in self.catchup:
+            self._caught_up()
+
+    def _fetch_span(self, lo: int, hi: int) -> int:
+        """One archive query for steps lo..hi (hi - lo < keys.MAX_ARCHIVE_SPAN); frames applied."""
         self.archive_queries += 1
         sel = keys.frame_archive_selector(self.cfg.swarm, self.cfg.robot, lo, hi)
         replies = self.session.get(sel, consolidation=zenoh.ConsolidationMode.NONE,
@@ -92,8 +108,7 @@ class FrameLoop:
                 break
             if reply.ok is not None:
                 got += self._take(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
-        if got and self.catchup is not None and "catchup_s" not in self.catchup:
-            self._caught_up()
+        return got
 
     def _caught_up(self) -> None:
         """End of a resumed robot's catch-up: every archived frame is applied."""

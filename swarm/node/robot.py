@@ -2,7 +2,7 @@
 
 Threads: Zenoh callbacks only enqueue; the filter thread (``swarm.node.frames``) applies
 frames in order; the fusion thread (``swarm.node.fusion``) fuses; the main thread
-decodes peer maps, tracks liveliness and answers the status/result queryables.
+(``swarm.node.inbox``) decodes peer maps, tracks liveliness and answers the queryables.
 The filter is built exactly as ``swarm.runner.simulate`` builds it, so the local map
 equals the in-process run's bit for bit.
 
@@ -18,7 +18,9 @@ Failure policies (docs in ``swarm.cli.robot``):
   (``extra.world_alive`` false) and goes on when a world comes back; it exits 1 only
   after ``world_timeout_s`` without one (0 after the last step: the normal end);
 - comm range: peers' maps of step k are kept only if the world's CommGraph of step k
-  links us (else counted in ``rejected.out_of_range``).
+  links us (else counted in ``rejected.out_of_range``);
+- a bug in the filter thread: its traceback is logged and the node stops with exit code 1
+  (with a state dir, ``--resume`` goes on from the last checkpoint) rather than hang.
 """
 from __future__ import annotations
 
@@ -26,32 +28,32 @@ import queue
 import sys
 import threading
 import time
+import traceback
 
 import zenoh
 
 from protocol import keys
 from protocol.codec import encode
-from protocol.errors import ProtocolError
 from protocol.guard import Admission
 from protocol.messages import FusedMap as FusedMsg
-from protocol.messages import CommGraph, MapSummary
+from protocol.messages import MapSummary
 from protocol.results import result as result_key
 from sim.world import filter_rng
 from swarm.filter import FastSLAM2
-from swarm.fusion.types import FusedMap, RobotMap
+from swarm.fusion.types import FusedMap
 from swarm.node.config import RobotConfig
 from swarm.node.frames import FrameLoop
+from swarm.node.inbox import Inbox
 from swarm.node.fusion import FusionWorker
 from swarm.node.record import Recorder
 from swarm.node import checkpoint
 from swarm.node.state import CommGraphs, FrameSequencer, PeerMaps
-from swarm.node.status import Counters, robot_status
+from swarm.node.status import Counters
 
-MAX_PENDING = 256  # peer maps waiting for their step's CommGraph
 _REL, _BLOCK, _DROP = zenoh.Reliability.RELIABLE, zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
 
 
-class RobotNode(FrameLoop):
+class RobotNode(FrameLoop, Inbox):
     """One robot on an open ``session``; ``run()`` returns the exit code."""
 
     def __init__(self, session: zenoh.Session, cfg: RobotConfig) -> None:
@@ -116,7 +118,7 @@ class RobotNode(FrameLoop):
         self._declare()
         if self.catchup is not None:
             self._query_peer_maps()
-        threads = [threading.Thread(target=self._filter_loop, name=f"filter-{self.cfg.robot}", daemon=True)]
+        threads = [threading.Thread(target=self._filter_main, name=f"filter-{self.cfg.robot}", daemon=True)]
         threads[0].start()
         self.fusion.start()
         code = 0
@@ -135,12 +137,24 @@ class RobotNode(FrameLoop):
                         break
         finally:
             self.stop.set()
+            code = 1 if self.filter_failed else code
             threads[0].join(timeout=5)
             self.fusion.thread.join(timeout=5)
             self._final_checkpoint(threads[0])
             for d in reversed(self._decl):
                 d.undeclare()
         return code
+
+    filter_failed = False
+
+    def _filter_main(self) -> None:
+        """The filter thread; a bug in it stops the node (exit 1, a respawn can resume) instead of a silent hang."""
+        try:
+            self._filter_loop()
+        except Exception:
+            self._log(f"filter thread failed at step {self.recorder.step}:\n{traceback.format_exc()}")
+            self.filter_failed = True
+            self.stop.set()
 
     def _query_peer_maps(self) -> None:
         """A resumed robot asks its peers for their latest maps (they may publish no more)."""
@@ -187,106 +201,6 @@ class RobotNode(FrameLoop):
             self._decl.append(s.declare_subscriber(keys.comm_graph(sw), lambda x: q.put(
                 ("graph", str(x.key_expr), x.payload.to_bytes()))))
         self._decl.append(live.declare_token(keys.alive(sw, me)))  # last: the world waits for it
-
-    def _handle(self, event: tuple) -> None:
-        kind, a, b = event
-        if kind == "map":
-            self._take_map(a, b)
-        elif kind == "alive":
-            self._liveliness(a, b)
-        elif kind == "graph":
-            self._take_graph(a, b)
-        elif kind == "world":
-            self._world(a == zenoh.SampleKind.PUT)
-        else:
-            try:
-                self._reply(kind, a)
-            except Exception as exc:  # a failed reply costs a log line, never the node
-                self._log(f"{kind} query failed: {exc!r}")
-
-    def _reply(self, kind: str, query) -> None:
-        """Answer a status or result query with our own concrete key."""
-        sw, me = self.cfg.swarm, self.cfg.robot
-        with query:
-            if kind == "latest":
-                if self.latest_map is not None:
-                    query.reply(keys.map_summary(sw, me), self.latest_map)
-                return
-            if kind == "status":
-                msg, key = robot_status(self, time.monotonic()), keys.status(sw, me)
-            else:
-                msg, key = self.recorder.message(self.is_done()), result_key(sw, me)
-            payload = encode(msg)
-            query.reply(key, payload)
-            self.counters.outbound(len(payload))
-
-    def _take_map(self, key: str, payload: bytes) -> None:
-        """Admit a peer's MapSummary (own ones ignored) and keep it."""
-        if key == keys.map_summary(self.cfg.swarm, self.cfg.robot):
-            return
-        self.counters.inbound(len(payload))
-        try:
-            m = self.admission.admit(key, payload, MapSummary, time.monotonic())
-        except ProtocolError as exc:
-            self.counters.reject(key, exc)
-            return
-        if self.graphs is None:
-            self._keep(m)
-        else:
-            self._pending.append(m)
-            self._resolve_pending()
-
-    def _keep(self, m: MapSummary) -> None:
-        self.peers.put(m.robot, m.step, RobotMap(m.robot, m.weights, m.ids, m.positions,
-                                                 m.covariances, m.first_seen))
-
-    def _take_graph(self, key: str, payload: bytes) -> None:
-        """Admit the world's CommGraph of a step, then decide the peer maps waiting for it."""
-        try:
-            g = self.admission.admit(key, payload, CommGraph)
-        except ProtocolError as exc:
-            self.counters.reject(key, exc)
-            return
-        self.graphs.put(g.step, g.edges)
-        self._resolve_pending()
-
-    def _resolve_pending(self) -> None:
-        """Keep each waiting map whose step's graph links us to its robot; ignore the out-of-range ones."""
-        left = []
-        for m in self._pending:
-            near = self.graphs.in_range(m.step)
-            if near is None:
-                left.append(m)
-            elif m.robot in near:
-                self._keep(m)
-            else:
-                self.counters.ignore("out_of_range")
-        for _ in left[:max(0, len(left) - MAX_PENDING)]:
-            self.counters.ignore("out_of_range")
-        self._pending = left[-MAX_PENDING:]
-
-    def _world(self, alive: bool) -> None:
-        """The world's token came or went: log it; a lost world is waited for (see the module doc)."""
-        if alive and self.world_seen and self.world_lost_at is not None:
-            self._log(f"world is back (was gone {time.monotonic() - self.world_lost_at:.1f} s)")
-        elif not alive and not self.is_done():
-            self._log(f"world lost at step {self.recorder.step}; keeping the maps, waiting for it")
-        self.world_alive = alive
-        self.world_seen |= alive
-        self.world_lost_at = None if alive else time.monotonic()
-
-    def _liveliness(self, kind, key: str) -> None:
-        try:
-            robot = keys.robot_from_key(key, "alive", self.cfg.swarm)
-        except keys.BadName:
-            return
-        alive = kind == zenoh.SampleKind.PUT
-        if alive and robot in self._gone:
-            self._gone.discard(robot)
-            self.admission.reset(robot)  # a restarted peer starts its seq over
-        elif not alive:
-            self._gone.add(robot)
-        self.peers.set_alive(robot, alive)
 
     def _publish_fused(self, step: int, method: str, f: FusedMap, ms: float) -> None:
         """Publish one method's fused map of ``step`` (latest-wins, may be dropped)."""
