@@ -3,7 +3,8 @@
 One place turns command-line flags into a `zenoh.Config` tuned for a peer swarm
 (DESIGN.md section 5): gossip scouting so peers form a full mesh from one seed,
 fast connect retry, a short link lease so a hung peer is detected in about
-`lease_ms`, shared memory off, and Zenoh's own logging kept off stdout.
+`lease_ms`, shared memory off; Zenoh's logging and RX threads are set in
+``protocol.zruntime``.
 
 Precedence when a user config file is given (``--config FILE``):
   1. the file is loaded first;
@@ -22,14 +23,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import socket
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
+
+from protocol.zruntime import reserve_rx_threads
 
 MODES = ("peer", "client", "router")
 _RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
@@ -203,33 +204,14 @@ class _Inserter:
             raise TransportError(f"zenoh config key {key!r}={value!r} rejected: {exc}") from exc
 
 
-_log_routed = False
-
-
-def quiet_zenoh(level: str | None = None) -> None:
-    """Keep Zenoh's logging off stdout so a CLI's JSON output stays clean.
-
-    zenoh-python 1.10 logs nothing until `zenoh.init_log_from_env_or` is called,
-    and then it writes to stdout (fd 1). So: with neither `RUST_LOG` set nor
-    `level` given, do nothing (Zenoh stays silent). Otherwise point fd 1 at
-    stderr, rebind `sys.stdout` to a duplicate of the original stdout, and then
-    start Zenoh's logger at `RUST_LOG` (or `level`). Child processes started
-    afterwards inherit fd 1 = stderr. Call once, early, before `zenoh.open`.
-    """
-    global _log_routed
-    if _log_routed or (level is None and not os.environ.get("RUST_LOG")):
-        return
-    sys.stdout.flush()
-    real_stdout = os.dup(1)
-    os.dup2(2, 1)
-    sys.stdout = os.fdopen(real_stdout, "w", buffering=1, encoding="utf-8")
-    _log_routed = True
-    zenoh.init_log_from_env_or(level or "error")
-
-
 @contextlib.contextmanager
 def open_session(opts: ZenohOptions) -> Iterator[zenoh.Session]:
-    """Open a Zenoh session for `opts` in a with-block; `TransportError` if it fails."""
+    """Open a Zenoh session for `opts` in a with-block; `TransportError` if it fails.
+
+    Reserves Zenoh's RX worker threads first (``protocol.zruntime``: a cut-off peer's
+    closing link must not stall the live ones).
+    """
+    reserve_rx_threads()
     config = build_config(opts)
     try:
         session = zenoh.open(config)

@@ -15,7 +15,8 @@ a client of the world run inside H) prints the fused maps and status samples.
 Asserted:
 - before the cut every robot sees 3 live peers and fuses all 4 maps;
 - after the cut, within the lease + 6 s, every robot's ``peers_alive`` is its own half;
-  from then on until the heal, every fused map lists only robots of its own half, and
+  from peer_ttl (1 s) + 0.5 s later until the heal, every fused map lists only robots of
+  its own half (the peer-loss policy fuses a lost peer's last map until its ttl), and
   every robot keeps stepping and its fusion round count keeps advancing (both halves fuse);
 - after healing, within 20 s, every robot's ``peers_alive`` is full again, and within 20 s
   more there is a fusion step at which all 4 robots publish fused maps (mp) over all 4
@@ -43,6 +44,7 @@ from bench import swarm_service as H  # noqa: E402
 HALVES = {"A": ["r1", "r2"], "B": ["r3", "r4"]}
 TOL_M = 0.5  # fused maps of the robots at one fusion step, after healing
 LEASE_S = H.LEASE_MS / 1000
+PEER_TTL_S = 1.0  # robots stop fusing a lost peer's last map this long after receiving it
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -182,8 +184,6 @@ def _converged(mon: Monitor, t0: float, everyone: set[str]):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="open: after the blackhole cut the world-side monitor got no robot "
-                   "Status replies and peers_alive never showed the halves within lease + 6 s (see report)")
 def test_partition_both_halves_run_on_and_reconverge(tmp_path):
     reason = _can_make_namespaces()
     if reason:
@@ -199,6 +199,7 @@ def test_partition_both_halves_run_on_and_reconverge(tmp_path):
         swarm = f"p{os.getpid()}"
         common = ["--scenario", str(sc), "--seed", "5", "--swarm", swarm, "--pace", "realtime",
                   "--no-multicast-scouting", "--lease-ms", str(H.LEASE_MS)]
+        robot_only = ["--peer-ttl", str(PEER_TTL_S)]
         port = {r: 7451 + i for i, r in enumerate(sorted(everyone))}
         ep = {r: f"tcp/{net.half_ip[half_of[r]]}:{port[r]}" for r in everyone}
         logs = tmp_path / "logs"
@@ -206,7 +207,7 @@ def test_partition_both_halves_run_on_and_reconverge(tmp_path):
                              netns=net.ns["H"]))
         for r in sorted(everyone):
             h = half_of[r]
-            argv = ["robot", "--id", r, *common, "-l", ep[r], "-e", f"tcp/{net.hub_ip[h]}:7447"]
+            argv = ["robot", "--id", r, *common, *robot_only, "-l", ep[r], "-e", f"tcp/{net.hub_ip[h]}:7447"]
             for other in sorted(everyone - {r}):
                 argv += ["-e", ep[other]]
             nodes.append(H.spawn(r, argv, logs, netns=net.ns[h]))
@@ -235,7 +236,7 @@ def test_partition_both_halves_run_on_and_reconverge(tmp_path):
         mid = mon.last_status()["robots"]
         H.poll(lambda: mon.now() > t_iso + 4, 10, "4 s of partitioned running", 0.2, check)
         during = mon.last_status()["robots"]
-        fused_during = [d for d in mon.since(t_iso + 0.3, "fused")]
+        fused_during = mon.since(t_iso + PEER_TTL_S + 0.5, "fused")  # the other half's maps expired
         for r in everyone:
             assert during[r]["step"] > mid[r]["step"] > before[r]["step"], (r, before[r], mid[r], during[r])
             assert during[r]["rounds"] > mid[r]["rounds"], (r, mid[r], during[r])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import argparse
 import json
 import socket
@@ -155,3 +156,15 @@ def test_free_tcp_port_is_bindable():
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", port))
     assert loopback_endpoint(port) == f"tcp/127.0.0.1:{port}"
+
+
+def test_reserve_rx_threads_sets_zenoh_runtime_unless_the_user_did(monkeypatch):
+    """RX workers for cut-off peers' lingering closes (protocol.zruntime); a user's ZENOH_RUNTIME wins."""
+    from protocol import zruntime
+
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    assert zruntime.reserve_rx_threads(9) == "(rx: (worker_threads: 9))"
+    assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 9))"
+    monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 3))")
+    assert zruntime.reserve_rx_threads() is None
+    assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 3))"

@@ -35,7 +35,8 @@ with open_session(opts) as session, session.liveliness().declare_token(key):
 
 STATUS_CLIENT = """
 import json, sys, time, zenoh
-from protocol.transport import ZenohOptions, open_session, quiet_zenoh
+from protocol.transport import ZenohOptions, open_session
+from protocol.zruntime import quiet_zenoh
 if sys.argv[3] == "quiet":
     quiet_zenoh()
 else:

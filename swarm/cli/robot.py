@@ -100,7 +100,8 @@ def config_from_args(args):
 
 def run(args) -> int:
     """Open the session and run the robot until the world leaves after the last step."""
-    from protocol.transport import open_session, options_from_args, quiet_zenoh
+    from protocol.transport import open_session, options_from_args
+    from protocol.zruntime import quiet_zenoh
     from swarm.cli.errors import UsageError
     from swarm.cli.world import _on_signals
     from swarm.node.checkpoint import CheckpointError

@@ -321,7 +321,7 @@ def print_table(doc: dict, swarm: str, took_s: float) -> None:
 def run(args) -> int:
     """Query the swarm, print a table or one JSON object; 1 if nothing answered."""
     from protocol import keys
-    from protocol.transport import quiet_zenoh
+    from protocol.zruntime import quiet_zenoh
     from swarm.cli.errors import UsageError
 
     quiet_zenoh()  # before any session: Zenoh's logging must never reach stdout

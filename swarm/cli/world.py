@@ -31,7 +31,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     """Open the session and run the world; 0 after the last step, 1 if the robots never came."""
-    from protocol.transport import open_session, options_from_args, quiet_zenoh
+    from protocol.transport import open_session, options_from_args
+    from protocol.zruntime import quiet_zenoh
     from sim.world_node import WorldConfig, WorldNode
     from swarm.node.config import load_scenario, parse_pace
 

@@ -1,0 +1,60 @@
+"""Process-wide settings of Zenoh's runtime: its logging and its RX worker threads.
+
+Both must be set before the first session opens; ``protocol.transport.open_session``
+calls :func:`reserve_rx_threads` itself.
+
+Why RX threads matter (found with the partition test, ``tests/test_partition.py``):
+Zenoh's TCP links set SO_LINGER to 10 s, so when a link whose peer has become
+unreachable is closed (its lease expired, the kernel still holds unsent bytes), the
+``close()`` blocks the RX worker thread that runs it for up to 10 s. Zenoh's RX
+runtime has as many workers as the machine has cores (2 here): two peers cut off at
+once stalled every RX thread, and the node stopped receiving from the peers it could
+still reach (frames, queries, everything) for 10 s and more. With one RX thread per
+peer that may be lost at once, plus spare ones, the live links keep being served.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+import zenoh
+
+#: RX worker threads we ask Zenoh for; idle workers sleep (a parked thread each)
+RX_WORKER_THREADS = 16
+_ENV = "ZENOH_RUNTIME"
+
+_log_routed = False
+
+
+def reserve_rx_threads(n: int = RX_WORKER_THREADS) -> str | None:
+    """Ask Zenoh's RX runtime for ``n`` worker threads via ``ZENOH_RUNTIME``.
+
+    Effective only before this process first opens a Zenoh link (Zenoh reads the
+    variable when its runtimes start). A ``ZENOH_RUNTIME`` the user set is kept as it is.
+    Returns the value now in the environment (None if the user's was kept).
+    """
+    if _ENV in os.environ:
+        return None
+    os.environ[_ENV] = f"(rx: (worker_threads: {int(n)}))"
+    return os.environ[_ENV]
+
+
+def quiet_zenoh(level: str | None = None) -> None:
+    """Keep Zenoh's logging off stdout so a CLI's JSON output stays clean.
+
+    zenoh-python 1.10 logs nothing until `zenoh.init_log_from_env_or` is called,
+    and then it writes to stdout (fd 1). So: with neither `RUST_LOG` set nor
+    `level` given, do nothing (Zenoh stays silent). Otherwise point fd 1 at
+    stderr, rebind `sys.stdout` to a duplicate of the original stdout, and then
+    start Zenoh's logger at `RUST_LOG` (or `level`). Child processes started
+    afterwards inherit fd 1 = stderr. Call once, early, before `zenoh.open`.
+    """
+    global _log_routed
+    if _log_routed or (level is None and not os.environ.get("RUST_LOG")):
+        return
+    sys.stdout.flush()
+    real_stdout = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = os.fdopen(real_stdout, "w", buffering=1, encoding="utf-8")
+    _log_routed = True
+    zenoh.init_log_from_env_or(level or "error")
