@@ -50,9 +50,11 @@ def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
         pids = list(run["pids"].values())
         opts = ZenohOptions(mode="client", connect=(run["endpoints"]["r1"],), multicast_scouting=False)
 
-        def r2_step():
+        def r2_checkpoint():
+            """r2's last written checkpoint once it is >= KILL_AT (its status step may run ahead)."""
             got = query(session, keys.status(run["swarm"], "r2"), Status, timeout=0.5)
-            return got[0].step >= KILL_AT and got[0].step if got else None
+            ck = got[0].extra.get("checkpoint_step") if got else None
+            return ck if ck is not None and ck >= KILL_AT else None
         def try_open():
             try:
                 return stack.enter_context(open_session(opts))
@@ -60,7 +62,7 @@ def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
                 return None
         with contextlib.ExitStack() as stack:
             session = poll(try_open, 20, "a session on r1", 0.1)
-            at = poll(r2_step, 60, f"r2's checkpoint of step {KILL_AT}", 0.01)
+            at = poll(r2_checkpoint, 60, f"r2's checkpoint of step {KILL_AT}", 0.01)
             os.killpg(run["pids"]["r2"], signal.SIGKILL)
         _, err = proc.communicate(timeout=150)
     finally:
@@ -72,7 +74,7 @@ def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
     assert m, log[-2000:]
     resumed, caught, secs = int(m[1]), int(m[2]), float(m[3])
     print(f"\nr2 killed after its checkpoint of step {at}, resumed from checkpoint {resumed}, caught up {caught} steps in {secs:.3f} s")
-    assert resumed % 100 == 0 and resumed >= at - 100 and resumed + caught == STEPS
+    assert resumed % 100 == 0 and resumed >= at and resumed + caught == STEPS
     res = simulate(load_scenario("paper-square", STEPS), SEED, ["mp", "tmp"])
     got = np.load(out / "maps.npz")
     for rid, lm in res.final_local.items():
