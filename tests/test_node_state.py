@@ -77,25 +77,49 @@ class _ArchiveSession:
         return [SimpleNamespace(ok=sample(b)) for b in self.frames[max(lo, 1) - 1:hi]]
 
 
+def _fetching_node(steps: int, published: int):
+    """A RobotNode on a fake archive holding the world's first ``published`` frames of r1."""
+    from protocol.codec import encode
+    from protocol.messages import SensorFrame
+    from sim.world import World
+    from swarm.node.config import RobotConfig, load_scenario
+    from swarm.node.robot import RobotNode
+
+    sc = load_scenario("paper-square", steps)
+    world = World(sc, 3)
+    payloads = [encode(SensorFrame.from_frame(world.advance()["r1"])) for _ in range(published)]
+    node = RobotNode(None, RobotConfig("r1", 0, sc, 3, "t", (), 40, 40, False))
+    node.session = _ArchiveSession("t", "r1", payloads)
+    applied: list[int] = []
+    node._apply = lambda frame: applied.append(frame.step)
+    return node, payloads, applied
+
+
+def test_fetch_stops_where_the_live_frames_begin():
+    """Frames that arrived live while fetching are taken between queries; the archive is
+    asked only for the steps before them, and the catch-up ends there."""
+    from protocol import keys
+
+    node, payloads, applied = _fetching_node(10_000, 3500)
+    for b in payloads[3000:]:  # steps 3001.. came in live meanwhile
+        node.frames_q.put((keys.frames("t", "r1"), b))
+    node.catchup = {"resumed_from": 0, "t0": 0.0}
+    node._fetch(node.sequencer.next_step, 10_000)
+    assert applied == list(range(1, 3501))
+    assert max(hi for _, hi in node.session.spans) == 3000, node.session.spans
+    assert "catchup_s" in node.catchup and node.frames_q.empty()  # the catch-up is over
+
+
 def test_fetch_asks_the_archive_in_chunks_and_stops_where_the_world_is():
     """A robot far behind (a resume, 250 000 steps to go) fetches in FETCH_CHUNK spans, in order,
     up to the world's last published step, then stops asking (regression: one query for the
     whole remaining run exceeded MAX_ARCHIVE_SPAN and killed the filter thread in the soak)."""
-    from protocol.codec import encode
-    from protocol.messages import SensorFrame
-    from sim.world import World
     from swarm.node import frames as frames_mod
-    from swarm.node.config import RobotConfig, load_scenario
-    from swarm.node.robot import RobotNode
 
-    sc = load_scenario("paper-square", 250_000)
-    world, published = World(sc, 3), 4500
-    payloads = [encode(SensorFrame.from_frame(world.advance()["r1"])) for _ in range(published)]
-    node = RobotNode(None, RobotConfig("r1", 0, sc, 3, "t", (), 40, 40, False))
-    node.session = fake = _ArchiveSession("t", "r1", payloads)
-    applied: list[int] = []
-    node._apply = lambda frame: applied.append(frame.step)
-    node._fetch(node.sequencer.next_step, sc.steps)
+    published = 4500
+    node, _, applied = _fetching_node(250_000, published)
+    fake = node.session
+    node._fetch(node.sequencer.next_step, 250_000)
     chunk = frames_mod.FETCH_CHUNK
     assert applied == list(range(1, published + 1))
     assert all(hi - lo + 1 <= chunk for lo, hi in fake.spans), fake.spans

@@ -31,6 +31,8 @@ FETCH_CHUNK = 2000  # steps per archive query (one query may span < keys.MAX_ARC
 class FrameLoop:
     """Filter-thread methods of the robot node."""
 
+    old_frames = 0  # well-formed frames of steps already applied or buffered (Status extra)
+
     def _filter_loop(self) -> None:
         idle_since = time.monotonic()
         if self.cfg.dataset is not None and self.sequencer.next_step == 1:
@@ -73,7 +75,9 @@ class FrameLoop:
             return False
         if msg.robot != self.cfg.robot or msg.step > self.cfg.steps:
             return False
-        self.sequencer.push(msg.step, msg)
+        if not self.sequencer.push(msg.step, msg):
+            self.old_frames += 1  # a step applied or buffered already: a replay or an archive duplicate
+            return False
         ready = self.sequencer.pop_ready()
         for m in ready:
             self._apply(m.to_frame())
@@ -82,19 +86,38 @@ class FrameLoop:
     def _fetch(self, lo: int, hi: int) -> None:
         """Ask the world's archive for steps lo..hi, at most FETCH_CHUNK steps per query.
 
-        Goes on while the queries move ``next_step`` on and stops at the first one that
-        does not (the world has published no further yet). A resumed robot's catch-up
-        ends with the first fetch that brought frames.
+        Between queries the live frames that arrived meanwhile are taken (buffered), and
+        fetching stops where they begin: the robot has caught up with the live stream.
+        It also stops at the first query that does not move ``next_step`` on (the world
+        has published no further yet). A resumed robot's catch-up ends with the first
+        fetch that brought frames.
         """
         got_any = False
-        while lo <= hi and not self.recorder.filter_done and not self.stop.is_set():
+        while not self.recorder.filter_done and not self.stop.is_set():
+            self._take_queued()
+            lo = max(lo, self.sequencer.next_step)
+            gap = self.sequencer.gap()
+            top = min(hi, lo + FETCH_CHUNK - 1)
+            live_next = gap is not None and gap[1] < top  # the live frames begin inside this span
+            top = gap[1] if live_next else top
+            if lo > top:
+                break
             before = self.sequencer.next_step
-            got_any |= self._fetch_span(lo, min(hi, lo + FETCH_CHUNK - 1)) > 0
-            if self.sequencer.next_step <= before:
+            got_any |= self._fetch_span(lo, top) > 0
+            if self.sequencer.next_step <= before or live_next:
                 break
             lo = self.sequencer.next_step
         if got_any and self.catchup is not None and "catchup_s" not in self.catchup:
             self._caught_up()
+
+    def _take_queued(self) -> None:
+        """Take every frame waiting in the subscriber's queue now (without blocking)."""
+        while True:
+            try:
+                key, payload = self.frames_q.get_nowait()
+            except queue.Empty:
+                return
+            self._take(key, payload)
 
     def _fetch_span(self, lo: int, hi: int) -> int:
         """One archive query for steps lo..hi (hi - lo < keys.MAX_ARCHIVE_SPAN); frames applied."""
