@@ -77,7 +77,7 @@ class Collected:
 
 def _session_options(args) -> list:
     """The ZenohOptions to try in order (client: one per endpoint)."""
-    from protocol.transport import TransportError, ZenohOptions, options_from_args
+    from protocol.transport import TransportError, options_from_args
     from swarm.cli.errors import UsageError
 
     try:
@@ -224,97 +224,6 @@ def _complete(out: Collected, query_ended: bool) -> bool:
     return out.alive_tokens <= set(out.robots)
 
 
-# ---------------------------------------------------------------- report
-
-
-def _robot_row(st) -> dict:
-    return {
-        "id": st.id, "alive": bool(st.alive), "answered": True, "step": st.step,
-        "lag_s": st.lag_s, "landmarks_local": st.landmarks_local,
-        "landmarks_fused": st.landmarks_fused, "neff": st.neff,
-        "peers_alive": sorted(st.peers_alive), "peer_map_age_s": dict(sorted(st.peer_map_age_s.items())),
-        "rejected": dict(sorted(st.rejected.items())), "pid": st.pid,
-        "fusion_round_ms": st.fusion_round_ms, "bytes_in": st.bytes_in, "bytes_out": st.bytes_out,
-        "msgs_in": st.msgs_in, "msgs_out": st.msgs_out, "extra": dict(st.extra),
-    }
-
-
-def _silent_row(rid: str, token: bool, remembered_by: list[str]) -> dict:
-    return {
-        "id": rid, "alive": False, "answered": False, "step": None, "lag_s": None,
-        "landmarks_local": None, "landmarks_fused": None, "neff": None, "peers_alive": [],
-        "peer_map_age_s": {}, "rejected": {}, "pid": None, "liveliness": token,
-        "remembered_by": remembered_by,
-    }
-
-
-def report(out: Collected) -> dict:
-    """The JSON document: {"world": {...} | null, "robots": [...] sorted by id}."""
-    remembered: dict[str, list[str]] = {}
-    for st in out.robots.values():
-        for other in set(st.peers_alive) | set(st.peer_map_age_s):
-            remembered.setdefault(other, []).append(st.id)
-    rows = []
-    for rid in sorted(set(out.robots) | set(remembered) | out.alive_tokens):
-        if rid in out.robots:
-            row = _robot_row(out.robots[rid])
-            row["liveliness"] = rid in out.alive_tokens
-        else:
-            row = _silent_row(rid, rid in out.alive_tokens, sorted(remembered.get(rid, [])))
-        rows.append(row)
-    world = None
-    if out.world is not None:
-        w = out.world
-        world = {"id": w.id, "alive": bool(w.alive), "step": w.step, "lag_s": w.lag_s, "pid": w.pid,
-                 "rejected": dict(sorted(w.rejected.items())), "bytes_in": w.bytes_in,
-                 "bytes_out": w.bytes_out, "msgs_in": w.msgs_in, "msgs_out": w.msgs_out,
-                 "extra": dict(w.extra)}
-    return {"world": world, "robots": rows}
-
-
-def _fmt(v, spec: str = "") -> str:
-    if v is None:
-        return "-"
-    return format(v, spec) if spec else str(v)
-
-
-def print_table(doc: dict, swarm: str, took_s: float) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    console = Console()
-    if not console.is_terminal:  # piped: rich would squeeze the table into 80 columns
-        console = Console(width=max(console.width, 160))
-    w = doc["world"]
-    if w is None:
-        console.print(f"swarm {swarm}: world not answering")
-    else:
-        console.print(f"swarm {swarm}: world {w['id']} step {w['step']} pid {w['pid']}"
-                      f"{'' if w['alive'] else ' (not alive)'}")
-    answered = sum(1 for r in doc["robots"] if r["answered"])
-    table = Table(title=f"{len(doc['robots'])} robots, {answered} answering ({took_s * 1000:.0f} ms)")
-    table.add_column("robot", no_wrap=True)
-    table.add_column("alive", no_wrap=True)
-    for name in ("step", "lag s", "lm local", "lm fused", "neff"):
-        table.add_column(name, justify="right")
-    table.add_column("peers:map age")
-    table.add_column("rejected")
-    table.add_column("pid", justify="right")
-    for r in doc["robots"]:
-        ages = r["peer_map_age_s"]
-        peers = " ".join(f"{p}:{ages[p]:.1f}s" if p in ages else p
-                         for p in sorted(set(r["peers_alive"]) | set(ages)))
-        rejected = ", ".join(f"{k}={v}" for k, v in r["rejected"].items() if v)
-        alive = "yes" if r["alive"] else ("[red]no[/red]" if r["answered"] else "[red]silent[/red]")
-        table.add_row(r["id"], alive, _fmt(r["step"]), _fmt(r["lag_s"], ".2f"),
-                      _fmt(r["landmarks_local"]), _fmt(r["landmarks_fused"]), _fmt(r["neff"], ".1f"),
-                      peers or "-", rejected or "-", _fmt(r["pid"]))
-    if doc["robots"]:
-        console.print(table)
-    else:
-        console.print("no robot answered")
-
-
 # ---------------------------------------------------------------- command
 
 
@@ -323,6 +232,7 @@ def run(args) -> int:
     from protocol import keys
     from protocol.zruntime import quiet_zenoh
     from swarm.cli.errors import UsageError
+    from swarm.cli.status_view import print_table, report
 
     quiet_zenoh()  # before any session: Zenoh's logging must never reach stdout
     try:

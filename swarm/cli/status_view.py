@@ -1,0 +1,118 @@
+"""What ``cslam status`` shows: the JSON document and the table built from collected replies.
+
+Robot rows carry the Status fields plus ``extra`` (``swarm.node.status.robot_status``);
+the table shows lost peers in red next to their map ages and a state column with the
+checkpoint step, a resume and its catch-up, and a lost world.
+"""
+from __future__ import annotations
+
+def _robot_row(st) -> dict:
+    return {
+        "id": st.id, "alive": bool(st.alive), "answered": True, "step": st.step,
+        "lag_s": st.lag_s, "landmarks_local": st.landmarks_local,
+        "landmarks_fused": st.landmarks_fused, "neff": st.neff,
+        "peers_alive": sorted(st.peers_alive), "peer_map_age_s": dict(sorted(st.peer_map_age_s.items())),
+        "rejected": dict(sorted(st.rejected.items())), "pid": st.pid,
+        "fusion_round_ms": st.fusion_round_ms, "bytes_in": st.bytes_in, "bytes_out": st.bytes_out,
+        "msgs_in": st.msgs_in, "msgs_out": st.msgs_out, "extra": dict(st.extra),
+    }
+
+
+def _silent_row(rid: str, token: bool, remembered_by: list[str]) -> dict:
+    return {
+        "id": rid, "alive": False, "answered": False, "step": None, "lag_s": None,
+        "landmarks_local": None, "landmarks_fused": None, "neff": None, "peers_alive": [],
+        "peer_map_age_s": {}, "rejected": {}, "pid": None, "liveliness": token,
+        "remembered_by": remembered_by,
+    }
+
+
+def report(out) -> dict:
+    """The JSON document of a ``swarm.cli.status.Collected``: {"world": {...} | null, "robots": [...] by id}."""
+    remembered: dict[str, list[str]] = {}
+    for st in out.robots.values():
+        for other in set(st.peers_alive) | set(st.peer_map_age_s):
+            remembered.setdefault(other, []).append(st.id)
+    rows = []
+    for rid in sorted(set(out.robots) | set(remembered) | out.alive_tokens):
+        if rid in out.robots:
+            row = _robot_row(out.robots[rid])
+            row["liveliness"] = rid in out.alive_tokens
+        else:
+            row = _silent_row(rid, rid in out.alive_tokens, sorted(remembered.get(rid, [])))
+        rows.append(row)
+    world = None
+    if out.world is not None:
+        w = out.world
+        world = {"id": w.id, "alive": bool(w.alive), "step": w.step, "lag_s": w.lag_s, "pid": w.pid,
+                 "rejected": dict(sorted(w.rejected.items())), "bytes_in": w.bytes_in,
+                 "bytes_out": w.bytes_out, "msgs_in": w.msgs_in, "msgs_out": w.msgs_out,
+                 "extra": dict(w.extra)}
+    return {"world": world, "robots": rows}
+
+
+def _fmt(v, spec: str = "") -> str:
+    if v is None:
+        return "-"
+    return format(v, spec) if spec else str(v)
+
+
+def _peers_cell(r: dict) -> str:
+    """Peers with their map ages; lost ones (token gone, map still kept) in red."""
+    ages, lost = r["peer_map_age_s"], set(filter(None, r.get("extra", {}).get("lost", "").split(",")))
+    cells = []
+    for p in sorted(set(r["peers_alive"]) | set(ages) | lost):
+        text = f"{p}:{ages[p]:.1f}s" if p in ages else p
+        cells.append(f"[red]{text} lost[/red]" if p in lost else text)
+    return " ".join(cells)
+
+
+def _state_cell(r: dict) -> str:
+    """Checkpoint, resume/catch-up and world facts of a robot's ``extra``."""
+    x, parts = r.get("extra", {}), []
+    if x.get("done"):
+        parts.append("done")
+    if x.get("checkpoint_step") is not None:
+        parts.append(f"ckpt {x['checkpoint_step']}")
+    if x.get("resumed_from") is not None:
+        caught = (f" +{x['catchup_steps']} in {x['catchup_s']:.1f}s" if x.get("catchup_s") is not None
+                  else " catching up")
+        parts.append(f"resumed {x['resumed_from']}{caught}")
+    if r["answered"] and x.get("world_alive") is False and not x.get("done"):
+        parts.append("[red]world lost[/red]")
+    return ", ".join(parts)
+
+
+def print_table(doc: dict, swarm: str, took_s: float) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    if not console.is_terminal:  # piped: rich would squeeze the table into 80 columns
+        console = Console(width=max(console.width, 160))
+    w = doc["world"]
+    if w is None:
+        console.print(f"swarm {swarm}: world not answering")
+    else:
+        console.print(f"swarm {swarm}: world {w['id']} step {w['step']} pid {w['pid']}"
+                      f"{'' if w['alive'] else ' (not alive)'}")
+    answered = sum(1 for r in doc["robots"] if r["answered"])
+    table = Table(title=f"{len(doc['robots'])} robots, {answered} answering ({took_s * 1000:.0f} ms)")
+    table.add_column("robot", no_wrap=True)
+    table.add_column("alive", no_wrap=True)
+    for name in ("step", "lag s", "lm local", "lm fused", "neff"):
+        table.add_column(name, justify="right")
+    table.add_column("peers:map age")
+    table.add_column("rejected")
+    table.add_column("state")
+    table.add_column("pid", justify="right")
+    for r in doc["robots"]:
+        rejected = ", ".join(f"{k}={v}" for k, v in r["rejected"].items() if v)
+        alive = "yes" if r["alive"] else ("[red]no[/red]" if r["answered"] else "[red]silent[/red]")
+        table.add_row(r["id"], alive, _fmt(r["step"]), _fmt(r["lag_s"], ".2f"),
+                      _fmt(r["landmarks_local"]), _fmt(r["landmarks_fused"]), _fmt(r["neff"], ".1f"),
+                      _peers_cell(r) or "-", rejected or "-", _state_cell(r) or "-", _fmt(r["pid"]))
+    if doc["robots"]:
+        console.print(table)
+    else:
+        console.print("no robot answered")
