@@ -14,7 +14,8 @@ captured MapSummaries with old seq numbers. Asserted:
   per round, until each robot counts exactly one round: a probe sent before a route
   exists is lost), so every message reaches them; the expected count is the probes it
   counted + the spray sent to it. The clean run has 0 rejections. Replayed SensorFrames (already applied steps) are dropped by
-  the frame sequencer without being counted, so they are sent but not in the expected count;
+  the frame sequencer and counted apart (``extra.old_frames``, not in ``rejected``: the
+  archive's duplicates land there too), so they are sent but not in the expected count;
 - the world's rejections of bad StepDones are not in its Status (no counter there), only
   in its log: checked via the log lines;
 - the fused maps (every method, every record step, every robot) and the final fused
@@ -212,7 +213,7 @@ def _spray(sw: H.Swarm, c: H.Client, captured: dict[str, list[bytes]]) -> Rogue:
         # bad StepDones for the world (it logs them; its Status has no rejected counter)
         rogue.put(done_key, b"\x93\x01\x02", counted=False)
         rogue.put(done_key, _repack(encode(StepDone(robot="r1", step=1)), v=7), counted=False)
-    # a replayed SensorFrame of an applied step: dropped as a duplicate, not counted
+    # a replayed SensorFrame of an applied step: dropped as a duplicate, counted in extra.old_frames
     rogue.put(frame_keys["r1"], encode(_frame("r1", 1)), counted=False)
     # oversized payloads (over the 8 MiB limit), to every robot
     for _ in range(2):
@@ -260,6 +261,7 @@ def _run(tmp: Path, rogue_on: bool) -> dict:
                 out["sprayed_before_step"] = world_step_mid
             final = sw.wait_done(c, timeout=240)
             out["final_rejected"] = {r: _rejected(s) for r, s in final.items()}
+            out["old_frames"] = {r: s.extra.get("old_frames") for r, s in final.items()}
             cold, wall, rc = H.cold_status(sw.world_ep, sw.swarm, timeout=3.0)
             out["cold_status"] = (cold, wall, rc)
             out["results"] = c.results()
@@ -293,6 +295,7 @@ def test_rogue_peer_cannot_crash_or_change_the_swarm(tmp_path):
     assert dirty["sprayed_before_step"] < STEPS, dirty["sprayed_before_step"]
     for r in ROBOTS:
         assert dirty["final_rejected"][r] == dirty["expected"][r], (r, dirty["rejected"], dirty["expected"])
+    assert dirty["old_frames"]["r1"] >= 1, dirty["old_frames"]  # the replayed frame of step 1
     reasons = {k for r in dirty["rejected"].values() for k, v in r.items() if v}
     assert {"malformed", "version", "schema", "shape", "non_finite", "too_large", "bad_weights",
             "spoofed", "stale"} <= reasons, reasons
