@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     try:
         sw.nodes["world"] = H.spawn("world", ["world", *sw.common(), "-l", sw.world_ep, "--linger",
-                                              str(args.catch_up), *sw.world_args], sw.log_dir)
+                                              str(args.catch_up + 60), *sw.world_args], sw.log_dir)
         for r in ids:
             sw.start_robot(r, extra[r])
         seen: dict = {}
@@ -133,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             t_kill = time.monotonic() + args.kill_every
             victim = 0
             world_done_at = None
+            last_world = None
             last_print = 0.0
             while True:
                 for name, n in sw.nodes.items():
@@ -141,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                         key = f"{name}#{n.proc.pid}"
                         peak[key] = max(peak.get(key, 0), hwm)
                 world, robots = c.statuses(timeout=1.0)
+                world = world if world is not None else last_world  # it may leave (linger over)
+                last_world = world
                 seen.update(robots)
                 robots = dict(seen)  # a robot that finished and exited keeps its last status
                 for r, st in robots.items():
@@ -188,7 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     tracebacks = [n.name for n in list(sw.nodes.values()) + sw.dead if "Traceback" in n.text()]
     report = {
         "robots": args.robots, "pace": args.pace, "steps": steps, "resume": resume,
-        "wall_s": round(time.monotonic() - t0, 1), "restarts": len(restarts), "restart_log": restarts,
+        "wall_s": round(time.monotonic() - t0, 1),
+        "world_done_after_s": round(world_done_at - t0, 1) if world_done_at else None,
+        "pace_achieved": round(steps * dt / (world_done_at - t0), 2) if world_done_at else None,
+        "restarts": len(restarts), "restart_log": restarts,
         "rogue_sent": sprayer.sent if sprayer else 0, "rejected_total": total_rej,
         "peak_rss_mb": {k: round(v / 1024, 1) for k, v in sorted(peak.items())},
         "world_step": final_world.step if final_world else None,
