@@ -29,11 +29,13 @@ Every private file (keys, credentials, dictionary) is mode 0600.
 Zenoh applies the policy per hop: a client session (``cslam status`` / ``cslam up``
 connected to the world) has its queries forwarded by the world, so the robots see
 them as the world's. The world therefore holds the CLI's query rights as well.
+
+The policy itself (:func:`node_rights`, :func:`cli_reads`, :func:`acl_config`,
+:func:`policy_description`) lives in ``protocol/acl.py`` and the X.509 certificates are
+made in ``protocol/certificates.py``; the public names of both are re-exported here.
 """
 from __future__ import annotations
 
-import datetime
-import ipaddress
 import json
 import os
 import secrets
@@ -43,20 +45,23 @@ from pathlib import Path
 from typing import Any
 
 from protocol import keys
-from protocol.results import result as result_key, truth_log
+from protocol.acl import CLI, WORLD, acl_config, cli_reads, node_rights, policy_description
+from protocol.certificates import VALID_DAYS, ca_certificate, cert_pem, key_pem, new_key, node_certificate
 
-WORLD = "world"
-CLI = "cli"
+__all__ = [
+    "ACL_FILE", "CA_CERT", "CA_KEY", "CLI", "DEFAULT_HOSTS", "DEFAULT_PEER_LISTEN", "DICTIONARY",
+    "MANIFEST", "RESERVED", "VALID_DAYS", "WORLD", "NodeFiles", "SecurityError", "acl_config",
+    "check_endpoints", "cli_reads", "load_manifest", "make_material", "node_files", "node_rights",
+    "policy_description", "secure_config", "tls_endpoint",
+]
+
 RESERVED = (WORLD, CLI)
 MANIFEST = "manifest.json"
 DICTIONARY = "users.txt"
 ACL_FILE = "acl.json"
 CA_CERT, CA_KEY = "ca.pem", "ca-key.pem"
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")
-VALID_DAYS = 3650
 _PRIVATE = 0o600
-_ALL_MESSAGES = ("put", "delete", "declare_subscriber", "declare_queryable", "query", "reply",
-                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
 
 
 class SecurityError(Exception):
@@ -112,16 +117,16 @@ def make_material(directory: str | os.PathLike, robots: Iterable[str], swarm: st
                             f"{' ...' if len(existing) > 4 else ''}); use --force to overwrite")
     d.mkdir(parents=True, exist_ok=True)
 
-    ca_key = _new_key()
-    ca_cert = _ca_certificate(ca_key, swarm)
-    _write(d / CA_KEY, _key_pem(ca_key), private=True)
-    _write(d / CA_CERT, _cert_pem(ca_cert))
+    ca_key = new_key()
+    ca_cert = ca_certificate(ca_key, swarm)
+    _write(d / CA_KEY, key_pem(ca_key), private=True)
+    _write(d / CA_CERT, cert_pem(ca_cert))
     lines = []
     for n in nodes:
         f = node_files(d, n)
-        key = _new_key()
-        _write(f.key, _key_pem(key), private=True)
-        _write(f.cert, _cert_pem(_node_certificate(key, n, sans, ca_key, ca_cert)))
+        key = new_key()
+        _write(f.key, key_pem(key), private=True)
+        _write(f.cert, cert_pem(node_certificate(key, n, sans, ca_key, ca_cert)))
         password = secrets.token_urlsafe(24)
         _write(f.cred, json.dumps({"user": n, "password": password}) + "\n", private=True)
         lines.append(f"{n}:{password}\n")
@@ -150,83 +155,6 @@ def load_manifest(directory: str | os.PathLike) -> dict:
     return m
 
 
-def _new_key():
-    from cryptography.hazmat.primitives.asymmetric import ec
-
-    return ec.generate_private_key(ec.SECP256R1())
-
-
-def _name(common_name: str, swarm: str | None = None):
-    from cryptography import x509
-    from cryptography.x509.oid import NameOID
-
-    attrs = [x509.NameAttribute(NameOID.COMMON_NAME, common_name)]
-    if swarm is not None:
-        attrs.append(x509.NameAttribute(NameOID.ORGANIZATION_NAME, f"cslam swarm {swarm}"))
-    return x509.Name(attrs)
-
-
-def _validity(builder):
-    now = datetime.datetime.now(datetime.timezone.utc)
-    return builder.not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(
-        now + datetime.timedelta(days=VALID_DAYS))
-
-
-def _ca_certificate(key, swarm: str):
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
-
-    name = _name(f"cslam-{swarm}-ca", swarm)
-    builder = _validity(x509.CertificateBuilder().subject_name(name).issuer_name(name)
-                        .public_key(key.public_key()).serial_number(x509.random_serial_number()))
-    builder = (builder.add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-               .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                                            content_commitment=False, key_encipherment=False,
-                                            data_encipherment=False, key_agreement=False,
-                                            encipher_only=False, decipher_only=False), critical=True)
-               .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False))
-    return builder.sign(key, hashes.SHA256())
-
-
-def _node_certificate(key, node: str, sans: list[str], ca_key, ca_cert):
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
-    from cryptography.x509.oid import ExtendedKeyUsageOID
-
-    alt = []
-    for host in sans:
-        try:
-            alt.append(x509.IPAddress(ipaddress.ip_address(host)))
-        except ValueError:
-            alt.append(x509.DNSName(host))
-    builder = _validity(x509.CertificateBuilder().subject_name(_name(node)).issuer_name(ca_cert.subject)
-                        .public_key(key.public_key()).serial_number(x509.random_serial_number()))
-    builder = (builder.add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-               .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=False, crl_sign=False,
-                                            content_commitment=False, key_encipherment=False,
-                                            data_encipherment=False, key_agreement=False,
-                                            encipher_only=False, decipher_only=False), critical=True)
-               .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                     ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-               .add_extension(x509.SubjectAlternativeName(alt), critical=False)
-               .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
-                              critical=False))
-    return builder.sign(ca_key, hashes.SHA256())
-
-
-def _key_pem(key) -> bytes:
-    from cryptography.hazmat.primitives import serialization
-
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                             serialization.NoEncryption())
-
-
-def _cert_pem(cert) -> bytes:
-    from cryptography.hazmat.primitives import serialization
-
-    return cert.public_bytes(serialization.Encoding.PEM)
-
-
 def _write(path: Path, data: bytes | str, private: bool = False) -> None:
     """Write atomically; private files are created 0600 (never briefly world-readable)."""
     raw = data.encode("utf-8") if isinstance(data, str) else data
@@ -238,108 +166,6 @@ def _write(path: Path, data: bytes | str, private: bool = False) -> None:
     finally:
         os.close(fd)
     os.replace(tmp, path)
-
-
-# --------------------------------------------------------------------------- policy
-
-
-def node_rights(swarm: str, node: str) -> dict[str, list[str]]:
-    """What ``node`` may emit, by ACL message type -> key expressions (ingress at its peers).
-
-    A key expression in a rule covers a message only if it *includes* the message's key
-    (a subscriber on ``map/*`` needs a rule on ``map/*`` or wider, not ``map/r1``).
-    """
-    k = lambda suffix: f"{keys.ROOT}/{keys.check_name(swarm, 'swarm')}/{suffix}"  # noqa: E731
-    cli_queries = [keys.status_all(swarm), k("result/**"), truth_log(swarm), keys.truth(swarm)]
-    alive_any = [k("alive/**")]
-    if node == WORLD:
-        served = [k("archive/*"), keys.truth(swarm), keys.world_status(swarm), truth_log(swarm)]
-        return {
-            "put": [keys.frames_all(swarm), keys.comm_graph(swarm), keys.truth(swarm)],
-            "declare_subscriber": [keys.step_done_all(swarm)],
-            "declare_queryable": served,
-            "reply": served + [keys.status_all(swarm), k("result/*")],  # relayed for its clients
-            "query": cli_queries,  # relayed for its clients (cslam up / status in client mode)
-            "liveliness_token": [keys.world_alive(swarm)],
-            "declare_liveliness_subscriber": alive_any,
-            "liveliness_query": alive_any,
-        }
-    if node == CLI:
-        return {
-            "query": cli_queries,
-            "declare_liveliness_subscriber": alive_any,
-            "liveliness_query": alive_any,
-        }
-    r = keys.check_name(node, "robot")
-    served = [keys.status(swarm, r), result_key(swarm, r)]
-    return {
-        "put": [keys.map_summary(swarm, r), keys.fused(swarm, r), keys.step_done(swarm, r)],
-        "declare_subscriber": [keys.frames(swarm, r), keys.map_all(swarm), keys.truth(swarm),
-                               keys.comm_graph(swarm)],
-        "declare_queryable": served,
-        "reply": served,
-        "query": [keys.frame_archive(swarm, r), keys.truth(swarm)],
-        "liveliness_token": [keys.alive(swarm, r)],
-        "declare_liveliness_subscriber": [keys.alive_all(swarm), keys.world_alive(swarm), *alive_any],
-        "liveliness_query": [keys.alive_all(swarm), keys.world_alive(swarm), *alive_any],
-    }
-
-
-def cli_reads(swarm: str) -> list[str]:
-    """Keys whose replies and liveliness a ``cli`` node reads (status, results, truth, alive)."""
-    k = lambda suffix: f"{keys.ROOT}/{keys.check_name(swarm, 'swarm')}/{suffix}"  # noqa: E731
-    return [keys.status_all(swarm), k("result/**"), truth_log(swarm), keys.truth(swarm), k("alive/**")]
-
-
-def acl_config(swarm: str, robots: Iterable[str], node: str | None = None) -> dict[str, Any]:
-    """Zenoh's ``access_control`` object for a swarm of ``robots`` plus ``world`` and ``cli``.
-
-    Deny by default. Ingress: each subject (a node, by certificate common name) may send
-    only what :func:`node_rights` lists. Egress: anything under ``cslam/<swarm>/**`` may
-    go to a known node. For ``node == "cli"`` one more ingress rule lets any known node
-    deliver replies and liveliness on :func:`cli_reads` keys: a client session gets them
-    *relayed* by the node it is connected to (Zenoh checks ACL per hop; the relay has
-    already checked the true origin on its own ingress).
-    """
-    robots = list(robots)
-    nodes = [*robots, WORLD, CLI]
-    rules, subjects, policies = [], [], []
-    everyone = [f"node {n}" for n in nodes]
-    for n in nodes:
-        subjects.append({"id": f"node {n}", "cert_common_names": [n]})
-        rights = node_rights(swarm, n)
-        for msg, exprs in rights.items():
-            rules.append({"id": f"{n} {msg}", "permission": "allow", "flows": ["ingress"],
-                          "messages": [msg], "key_exprs": exprs})
-        policies.append({"id": f"{n} may emit", "subjects": [f"node {n}"],
-                         "rules": [f"{n} {msg}" for msg in rights]})
-    rules.append({"id": "send within swarm", "permission": "allow", "flows": ["egress"],
-                  "messages": list(_ALL_MESSAGES), "key_exprs": [f"{keys.ROOT}/{swarm}/**"]})
-    policies.append({"id": "nodes may receive", "subjects": everyone, "rules": ["send within swarm"]})
-    if node == CLI:
-        rules.append({"id": "relayed to cli", "permission": "allow", "flows": ["ingress"],
-                      "messages": ["reply", "liveliness_token", "declare_queryable"],
-                      "key_exprs": cli_reads(swarm)})
-        policies.append({"id": "cli reads relayed", "subjects": everyone, "rules": ["relayed to cli"]})
-    return {"enabled": True, "default_permission": "deny",
-            "rules": rules, "subjects": subjects, "policies": policies}
-
-
-def policy_description(swarm: str, robots: Iterable[str]) -> dict[str, Any]:
-    """What ``acl.json`` holds: every node's rights and the exact Zenoh objects used."""
-    robots = list(robots)
-    return {
-        "swarm": swarm,
-        "default_permission": "deny",
-        "subjects": "certificate common name = node name (mutual TLS)",
-        "ingress": "a node accepts from subject N only the messages listed under rights[N]",
-        "egress": f"any message under {keys.ROOT}/{swarm}/** may be sent to a known node",
-        "rights": {n: node_rights(swarm, n) for n in [*robots, WORLD, CLI]},
-        "cli_accepts_relayed": {"messages": ["reply", "liveliness_token", "declare_queryable"],
-                                "key_exprs": cli_reads(swarm)},
-        "access_control": {"robots and world": acl_config(swarm, robots),
-                           "cli": acl_config(swarm, robots, CLI)},
-    }
 
 
 # --------------------------------------------------------------------------- config
