@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.mrclam import MrclamRun
-from sim.replay import _rel, groundtruth_at
+from sim.mrclam_truth import _rel, groundtruth_at
 from swarm.geometry import wrap_angle
 
 __all__ = ["MrclamNoise", "MRCLAM_NOISE", "estimate_noise", "robust_stats"]

@@ -1,6 +1,6 @@
 """Replay an MRCLAM run (``sim.mrclam``) as the ``Frame`` stream a robot's filter consumes.
 
-Time
+Time (the time base and ground truth live in ``sim.mrclam_truth``; re-exported here)
     All times here are seconds *relative to the run's start* ``run.t0`` (the earliest
     ground-truth timestamp of any robot; Unix seconds). ``MrclamReplay.t0`` stores the offset.
 
@@ -48,8 +48,8 @@ from typing import Iterator
 import numpy as np
 
 from sim.frames import Frame
-from sim.mrclam import MrclamRun, RobotData
-from swarm.geometry import wrap_angle
+from sim.mrclam import MrclamRun
+from sim.mrclam_truth import _odometry_knots, _rel, _robot, _window, groundtruth_at, initial_pose, landmark_positions
 
 __all__ = [
     "DEFAULT_MAX_GAP",
@@ -91,32 +91,6 @@ class ReplayCounts:
     gaps_split: int
     substeps_added: int
     max_dt: float
-
-
-def _robot(run: MrclamRun, robot: str | int) -> RobotData:
-    return run.robot(robot)
-
-
-def _rel(t: np.ndarray, t0: float) -> np.ndarray:
-    """Dataset times (Unix s, millisecond resolution) relative to t0, rounded to 1 us so that
-    equal timestamps in different files stay exactly equal after the subtraction."""
-    return np.round(t - t0, 6)
-
-
-def _odometry_knots(rd: RobotData, t0: float, delay: float = 0.0) -> tuple[np.ndarray, np.ndarray, int]:
-    """(times (M,) relative, controls (M, 2), n_duplicates): distinct odometry times (+ delay),
-    last row wins."""
-    t = _rel(rd.odometry[:, 0], t0 - delay)
-    last = np.ones(t.shape[0], dtype=bool)
-    last[:-1] = t[1:] != t[:-1]
-    return t[last], rd.odometry[last, 1:3], int((~last).sum())
-
-
-def _window(knot_t: np.ndarray, t_start: float | None, t_end: float | None) -> tuple[int, int]:
-    """Indices [a, b] (inclusive) of the knots inside [t_start, t_end]."""
-    a = 0 if t_start is None else int(np.searchsorted(knot_t, t_start, side="left"))
-    b = knot_t.shape[0] - 1 if t_end is None else int(np.searchsorted(knot_t, t_end, side="right")) - 1
-    return a, b
 
 
 class MrclamReplay(Iterator[Frame]):
@@ -244,44 +218,3 @@ def mrclam_frames(
     Returns a ``MrclamReplay`` -- an iterator of ``Frame`` with ``.counts`` and ``.t0``.
     """
     return MrclamReplay(run, robot, t_start=t_start, t_end=t_end, max_gap=max_gap, control_delay=control_delay)
-
-
-def groundtruth_at(run: MrclamRun, robot: str | int, t: np.ndarray | float) -> np.ndarray:
-    """Ground-truth poses (T, 3) = (x, y, theta) of ``robot`` at times ``t`` (T,) [s, relative].
-
-    Linear interpolation of x, y and of the *unwrapped* heading (result wrapped to (-pi, pi]).
-    Rows outside the ground-truth time span are NaN (Robot1's ground truth of Dataset6 ends
-    128 s before its odometry does). A scalar ``t`` gives shape (1, 3).
-    """
-    gt = _robot(run, robot).groundtruth
-    tg = _rel(gt[:, 0], run.t0)
-    tq = np.atleast_1d(np.asarray(t, dtype=float))
-    out = np.empty((tq.shape[0], 3))
-    out[:, 0] = np.interp(tq, tg, gt[:, 1])
-    out[:, 1] = np.interp(tq, tg, gt[:, 2])
-    out[:, 2] = wrap_angle(np.interp(tq, tg, np.unwrap(gt[:, 3])))
-    out[(tq < tg[0]) | (tq > tg[-1]) | ~np.isfinite(tq)] = np.nan
-    return out
-
-
-def initial_pose(
-    run: MrclamRun, robot: str | int, t_start: float | None = None, control_delay: float = 0.0
-) -> np.ndarray:
-    """Ground-truth pose (3,) at the replay's state 0 -- the start of frame 1's control, i.e.
-    ``first_frame.t - first_frame.dt`` of ``mrclam_frames(run, robot, t_start, ...,
-    control_delay=control_delay)`` (the first odometry time >= ``t_start``). Raises
-    ``ValueError`` if ground truth does not cover it."""
-    rd = _robot(run, robot)
-    knot_t, _, _ = _odometry_knots(rd, run.t0, float(control_delay))
-    a, _ = _window(knot_t, t_start, None)
-    if a >= knot_t.shape[0]:
-        raise ValueError(f"{rd.id}: no odometry at or after t_start={t_start}")
-    pose = groundtruth_at(run, rd.id, knot_t[a])[0]
-    if not np.all(np.isfinite(pose)):
-        raise ValueError(f"{rd.id}: no ground truth at t={knot_t[a]:.3f} s (relative)")
-    return pose
-
-
-def landmark_positions(run: MrclamRun) -> np.ndarray:
-    """(L, 2) ground-truth landmark positions [m], row = landmark index used in ``Frame.ids``."""
-    return np.array(run.landmarks.xy)
