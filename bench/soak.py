@@ -32,7 +32,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm_service as H  # noqa: E402
+from bench import harness as H  # noqa: E402
+from bench import harness_zenoh as HZ  # noqa: E402
 
 
 def has_resume() -> bool:
@@ -105,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     sc = H.scenario_file(work / "soak.json", "swarm-8", robots=args.robots, steps=steps)
     ids = [f"r{i + 1}" for i in range(args.robots)]
-    sw = H.Swarm(work / "logs", str(sc), ids, seed=args.seed, pace=args.pace, linger=args.catch_up,
+    sw = HZ.Swarm(work / "logs", str(sc), ids, seed=args.seed, pace=args.pace, linger=args.catch_up,
                  world_args=["--wait-robots", "60"])
     state = {r: work / "state" / r for r in ids}
     extra = {r: (["--state-dir", str(state[r]), "--checkpoint-every", str(args.checkpoint_every)]

@@ -1,4 +1,4 @@
-"""Swarm benchmarks (issue 4 targets) and the process harness the swarm tests share.
+"""Swarm benchmarks (issue 4 targets), run on the process harness the swarm tests share.
 
 Run from the repo root: ``python bench/swarm_service.py [--only a,b,c,d,e] [--quick]``.
 
@@ -25,9 +25,8 @@ Run from the repo root: ``python bench/swarm_service.py [--only a,b,c,d,e] [--qu
     0.25 s over the run (target < 0.5 s of sim time), max and p95, plus how far the
     world itself fell behind the wall clock (world wall_s - step * dt).
 
-The harness (``Swarm``, ``Client``, ``spawn``, ``cold_status``...) starts ``cslam world``
-and ``cslam robot`` as subprocesses with explicit tcp endpoints and multicast off,
-optionally inside a network namespace (``ip netns exec``), and kills them in ``close``.
+The harness these parts run on is ``bench/harness.py`` (processes, polling, scenario
+files) and ``bench/harness_zenoh.py`` (``Client``, ``Swarm``, ``monitor``).
 ``python bench/swarm_service.py monitor --connect EP --swarm S`` prints JSON lines of
 maps/fused maps/status seen through EP (used inside namespaces by the partition test).
 """
@@ -36,336 +35,21 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import queue
-import re
-import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-CLI = [sys.executable, "-m", "swarm.cli.main"]
-LEASE_MS = 2000
-
-
-# ---------------------------------------------------------------- processes
-
-
-def descendants(pid: int) -> list[int]:
-    """Every live descendant of ``pid`` (via /proc), children first."""
-    parents: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            parents.setdefault(ppid, []).append(int(d.name))
-    out, todo = [], [pid]
-    while todo:
-        kids = parents.get(todo.pop(), [])
-        out += kids
-        todo += kids
-    return out
-
-
-def cmdline(pid: int) -> list[str]:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
-    except OSError:
-        return []
-
-
-def vm_kb(pid: int, field_name: str = "VmHWM") -> int | None:
-    """A /proc/<pid>/status memory field in kB (VmHWM = peak RSS), None if gone."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith(field_name + ":"):
-                return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
-@dataclass
-class Node:
-    """One cslam subprocess with its log file."""
-
-    name: str
-    proc: subprocess.Popen
-    log: Path
-    argv: list[str]
-    netns: str | None = None
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def text(self) -> str:
-        try:
-            return self.log.read_text(errors="replace")
-        except OSError:
-            return ""
-
-    def kill(self, sig: int = signal.SIGKILL) -> None:
-        for pid in [self.proc.pid] + descendants(self.proc.pid):
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.kill(pid, sig)
-
-
-def spawn(name: str, argv: list[str], log_dir: Path, netns: str | None = None,
-          append: bool = False) -> Node:
-    """Start ``python -m swarm.cli.main *argv`` (in ``netns`` if given), output to log_dir/name.log."""
-    log_dir.mkdir(parents=True, exist_ok=True)
-    log = log_dir / f"{name}.log"
-    cmd = CLI + argv
-    if netns is not None:
-        cmd = ["ip", "netns", "exec", netns] + cmd
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    with open(log, "ab" if append else "wb") as fh:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
-                                cwd=str(REPO), env=env)
-    return Node(name, proc, log, argv, netns)
-
-
-def kill_all(nodes: list[Node]) -> None:
-    for n in nodes:
-        n.kill()
-    for n in nodes:
-        with contextlib.suppress(Exception):
-            n.proc.wait(timeout=10)
-
-
-def poll(cond, timeout: float, what: str, interval: float = 0.1, check=None):
-    """Call ``cond()`` until it returns a truthy value (returned) or raise TimeoutError."""
-    deadline = time.monotonic() + timeout
-    while True:
-        if check is not None:
-            check()
-        got = cond()
-        if got:
-            return got
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(interval)
-
-
-def scenario_file(path: Path, base: str = "swarm-8", robots: int | None = None,
-                  steps: int | None = None) -> Path:
-    """Write a JSON scenario: built-in ``base`` with its first ``robots`` robots."""
-    from sim.builtins import builtin_dict
-
-    sc = builtin_dict(base)
-    if robots is not None:
-        sc["robots"] = sc["robots"][:robots]
-        kept = {r["id"] for r in sc["robots"]}
-        if sc.get("faults"):
-            sc["faults"] = [f for f in sc["faults"] if f.get("robot") in kept]
-    if steps is not None:
-        sc["steps"] = steps
-    path.write_text(json.dumps(sc))
-    return path
-
-
-# ---------------------------------------------------------------- client session
-
-
-class Client:
-    """An in-process Zenoh client session on one endpoint, with helpers to read the swarm."""
-
-    def __init__(self, endpoint: str, swarm: str, open_deadline: float = 60.0) -> None:
-        from protocol.transport import TransportError, ZenohOptions, open_session
-
-        self.swarm = swarm
-        opts = ZenohOptions(mode="client", connect=(endpoint,), multicast_scouting=False,
-                            lease_ms=LEASE_MS)
-        deadline = time.monotonic() + open_deadline
-        while True:
-            self._cm = open_session(opts)
-            try:
-                self.session = self._cm.__enter__()
-                break
-            except TransportError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
-        self._decl: list = []
-
-    def close(self) -> None:
-        for d in reversed(self._decl):
-            with contextlib.suppress(Exception):
-                d.undeclare()
-        self._cm.__exit__(None, None, None)
-
-    def __enter__(self) -> Client:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def statuses(self, timeout: float = 1.0):
-        """(world Status | None, {robot: Status}) from one status/** query."""
-        from protocol import keys
-        from protocol.messages import Status
-        from swarm.node.collect import query
-
-        world, robots = None, {}
-        for st in query(self.session, keys.status_all(self.swarm), Status, timeout=timeout):
-            if st.role == "world":
-                world = st
-            elif st.id not in robots or st.step >= robots[st.id].step:
-                robots[st.id] = st
-        return world, robots
-
-    def subscribe(self, key: str, out: queue.Queue, tag: str) -> None:
-        """Every sample on ``key`` goes to ``out`` as (tag, monotonic time, key, payload)."""
-        sub = self.session.declare_subscriber(
-            key, lambda s: out.put((tag, time.monotonic(), str(s.key_expr), s.payload.to_bytes())))
-        self._decl.append(sub)
-
-    def results(self, timeout: float = 5.0) -> dict:
-        from protocol.results import RobotResult, result_all
-        from swarm.node.collect import query
-
-        return {r.robot: r for r in query(self.session, result_all(self.swarm), RobotResult, timeout=timeout)}
-
-
-def cold_status(endpoint: str, swarm: str, timeout: float = 2.0, netns: str | None = None):
-    """Run ``cslam status --json`` as a fresh process; (doc or None, wall seconds, returncode)."""
-    cmd = CLI + ["status", "--json", "--swarm", swarm, "--timeout", str(timeout), "-e", endpoint]
-    if netns is not None:
-        cmd = ["ip", "netns", "exec", netns] + cmd
-    t0 = time.monotonic()
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout + 30, cwd=str(REPO))
-    wall = time.monotonic() - t0
-    try:
-        doc = json.loads(p.stdout)
-    except ValueError:
-        doc = None
-    return doc, wall, p.returncode
-
-
-# ---------------------------------------------------------------- swarm launcher
-
-
-@dataclass
-class Swarm:
-    """World + robots on loopback with explicit free ports (multicast off).
-
-    Each robot listens on its own port and connects to the world (gossip completes the
-    mesh), as ``cslam up`` does. ``close()`` kills everything that is still running.
-    """
-
-    log_dir: Path
-    scenario: str
-    robots: list[str]
-    seed: int = 1
-    pace: str = "lockstep"
-    steps: int | None = None
-    swarm: str = field(default_factory=lambda: f"b{os.getpid()}x{int(time.time() * 1000) % 100000}")
-    linger: float = 5.0
-    robot_args: list[str] = field(default_factory=list)
-    world_args: list[str] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        from protocol.transport import free_tcp_port, loopback_endpoint
-
-        self.world_ep = loopback_endpoint(free_tcp_port())
-        self.robot_ep = {r: loopback_endpoint(free_tcp_port()) for r in self.robots}
-        self.nodes: dict[str, Node] = {}
-        self.dead: list[Node] = []  # killed/replaced nodes (kept for their exit codes and logs)
-
-    def common(self) -> list[str]:
-        out = ["--scenario", self.scenario, "--seed", str(self.seed), "--swarm", self.swarm,
-               "--pace", self.pace, "--no-multicast-scouting", "--lease-ms", str(LEASE_MS)]
-        return out + (["--steps", str(self.steps)] if self.steps is not None else [])
-
-    def start(self) -> Swarm:
-        self.nodes["world"] = spawn("world", ["world", *self.common(), "-l", self.world_ep,
-                                              "--linger", str(self.linger), *self.world_args], self.log_dir)
-        for r in self.robots:
-            self.start_robot(r)
-        return self
-
-    def robot_argv(self, r: str, extra: list[str] = ()) -> list[str]:
-        return ["robot", "--id", r, *self.common(), "-l", self.robot_ep[r], "-e", self.world_ep,
-                *self.robot_args, *extra]
-
-    def start_robot(self, r: str, extra: list[str] = (), append: bool = False) -> Node:
-        node = spawn(r, self.robot_argv(r, list(extra)), self.log_dir, append=append)
-        self.nodes[r] = node
-        return node
-
-    def check_alive(self) -> None:
-        for n in self.nodes.values():
-            if not n.alive():
-                raise RuntimeError(f"{n.name} exited with {n.proc.returncode}:\n{n.text()[-3000:]}")
-
-    def client(self) -> Client:
-        return Client(self.world_ep, self.swarm)
-
-    def wait_running(self, c: Client, min_step: int = 1, timeout: float = 40.0) -> None:
-        def ok():
-            world, robots = c.statuses()
-            return world is not None and set(robots) >= set(self.robots) and \
-                all(robots[r].step >= min_step for r in self.robots)
-        poll(ok, timeout, f"every robot at step >= {min_step}", 0.1, self.check_alive)
-
-    def wait_done(self, c: Client, timeout: float) -> dict:
-        """Poll until the world and every robot report done; returns the robots' Status."""
-        last: dict = {}
-
-        def ok():
-            nonlocal last
-            world, robots = c.statuses()
-            last = robots
-            return world is not None and world.extra.get("done") and set(robots) >= set(self.robots) \
-                and all(robots[r].extra.get("done") for r in self.robots)
-        poll(ok, timeout, "the run to finish", 0.2, self.check_alive)
-        return last
-
-    def wait_exit(self, timeout: float) -> dict[str, int | None]:
-        deadline = time.monotonic() + timeout
-        codes = {}
-        for name, n in self.nodes.items():
-            try:
-                codes[name] = n.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                codes[name] = None
-        return codes
-
-    def logs(self) -> dict[str, str]:
-        return {n.name: n.text() for n in list(self.nodes.values())}
-
-    def close(self) -> None:
-        kill_all(list(self.nodes.values()) + self.dead)
-
-
-def world_publish_time(log_text: str) -> float | None:
-    """Seconds from the world's 'published N of N steps in X s' log line."""
-    m = re.search(r"published (\d+) of (\d+) steps in ([0-9.]+) s", log_text)
-    return float(m.group(3)) if m else None
-
-
-def fused_errors(results: dict, truth_landmarks: np.ndarray) -> dict:
-    """{method: {robot: mean error [m] of the final fused map}} from RobotResults."""
-    from swarm.metrics import map_errors
-    from swarm.node.record import unpack_result
-
-    out: dict = {}
-    for rid, res in results.items():
-        for method, f in unpack_result(res)["final_fused"].items():
-            out.setdefault(method, {})[rid] = map_errors(f.ids, f.positions, truth_landmarks)
-    return out
+_ROOT = str(Path(__file__).resolve().parents[1])
+if _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+
+from bench.harness import CLI, REPO, cold_status, world_publish_time  # noqa: E402
+from bench.harness_zenoh import Swarm, monitor  # noqa: E402
 
 
 # ---------------------------------------------------------------- (b) bytes per landmark
@@ -528,52 +212,6 @@ def realtime_lag(workdir: Path, steps: int = 1200, pace: str = "realtime", scena
             "lag_p95_s": round(float(np.percentile(allv, 95)), 3), "per_robot": per,
             "world_behind_wall_max_s": round(max(world_behind), 3) if world_behind else None,
             "cold_status_s": [round(x, 3) for x in cold], "cold_status_complete": f"{cold_ok}/{len(cold)}"}
-
-
-# ---------------------------------------------------------------- monitor (used in namespaces)
-
-
-def monitor(endpoint: str, swarm: str, interval: float, seconds: float) -> None:
-    """Print JSON lines: fused maps (mp), maps and status samples seen through ``endpoint``."""
-    from protocol import keys
-    from protocol.codec import decode
-    from protocol.errors import ProtocolError
-    from protocol.messages import FusedMap, MapSummary
-
-    q: queue.Queue = queue.Queue()
-    out = sys.stdout
-    t_end = time.monotonic() + seconds
-    with Client(endpoint, swarm) as c:
-        c.subscribe(keys.fused_all(swarm), q, "fused")
-        c.subscribe(keys.map_all(swarm), q, "map")
-        print(json.dumps({"type": "ready"}), file=out, flush=True)
-        t_next = 0.0
-        while time.monotonic() < t_end:
-            try:
-                tag, t, key, payload = q.get(timeout=0.05)
-                try:
-                    if tag == "fused":
-                        f = decode(payload, FusedMap)
-                        print(json.dumps({"type": "fused", "t": t, "robot": f.robot, "step": f.step,
-                                          "method": f.method, "robots": list(f.robots),
-                                          "ids": f.ids.tolist(), "xy": f.positions.tolist()}), file=out, flush=True)
-                    else:
-                        m = decode(payload, MapSummary)
-                        print(json.dumps({"type": "map", "t": t, "robot": m.robot, "step": m.step,
-                                          "seq": m.seq}), file=out, flush=True)
-                except ProtocolError:
-                    pass
-            except queue.Empty:
-                pass
-            if time.monotonic() >= t_next:
-                t_next = time.monotonic() + interval
-                world, robots = c.statuses(timeout=0.5)
-                print(json.dumps({"type": "status", "t": time.monotonic(),
-                                  "world": None if world is None else world.step,
-                                  "robots": {r: {"step": s.step, "peers_alive": list(s.peers_alive),
-                                                 "rounds": s.extra.get("fusion_rounds"),
-                                                 "rejected": dict(s.rejected)}
-                                             for r, s in robots.items()}}), file=out, flush=True)
 
 
 # ---------------------------------------------------------------- main

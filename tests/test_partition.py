@@ -39,7 +39,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm_service as H  # noqa: E402
+from bench import harness as H  # noqa: E402
 
 HALVES = {"A": ["r1", "r2"], "B": ["r3", "r4"]}
 TOL_M = 0.5  # fused maps of the robots at one fusion step, after healing

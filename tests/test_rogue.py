@@ -35,7 +35,8 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm_service as H  # noqa: E402
+from bench import harness as H  # noqa: E402
+from bench import harness_zenoh as HZ  # noqa: E402
 from protocol import keys  # noqa: E402
 from protocol.codec import decode, encode  # noqa: E402
 from protocol.messages import MapSummary, SensorFrame, StepDone  # noqa: E402
@@ -159,7 +160,7 @@ def _rejected(st) -> int:
     return sum(st.rejected.values())
 
 
-def _spray(sw: H.Swarm, c: H.Client, captured: dict[str, list[bytes]]) -> Rogue:
+def _spray(sw: HZ.Swarm, c: HZ.Client, captured: dict[str, list[bytes]]) -> Rogue:
     rogue = Rogue(sw.world_ep, sw.swarm)
     sw_name = sw.swarm
     map_keys = [keys.map_summary(sw_name, r) for r in ROBOTS + ["r9"]]
@@ -223,7 +224,7 @@ def _spray(sw: H.Swarm, c: H.Client, captured: dict[str, list[bytes]]) -> Rogue:
 
 def _run(tmp: Path, rogue_on: bool) -> dict:
     sc_path = H.scenario_file(tmp / "three.json", "swarm-8", robots=len(ROBOTS), steps=STEPS)
-    sw = H.Swarm(tmp / ("rogue" if rogue_on else "clean"), str(sc_path), ROBOTS, seed=SEED,
+    sw = HZ.Swarm(tmp / ("rogue" if rogue_on else "clean"), str(sc_path), ROBOTS, seed=SEED,
                  pace="lockstep", linger=5)
     out: dict = {}
     captured: dict[str, list[bytes]] = {}

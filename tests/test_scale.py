@@ -19,7 +19,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import swarm_service as H  # noqa: E402
+from bench import harness as H  # noqa: E402
+from bench import swarm_service as B  # noqa: E402
 
 
 @pytest.mark.slow
@@ -42,7 +43,7 @@ def test_paper_square_pace_10_completes(tmp_path):
 
 @pytest.mark.slow
 def test_swarm8_realtime_lag_bounded(tmp_path):
-    r = H.realtime_lag(tmp_path, steps=400, status_samples=1)
+    r = B.realtime_lag(tmp_path, steps=400, status_samples=1)
     print(json.dumps(r))
     assert all(v["n"] >= 5 for v in r["per_robot"].values()) and len(r["per_robot"]) == 8, r
     assert r["lag_max_s"] < 0.5, r

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.swarm_service import cmdline, descendants
+from bench.harness import cmdline, descendants
 from protocol import keys
 from protocol.messages import Status
 from protocol.transport import ZenohOptions, free_tcp_port, loopback_endpoint, open_session

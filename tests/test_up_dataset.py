@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.swarm_service import cmdline, descendants
+from bench.harness import cmdline, descendants
 from swarm.dataset_run import simulate_dataset
 from swarm.node.dataset import DatasetWorld, filter_frame, plan
 from swarm.report.summary import build_metrics
