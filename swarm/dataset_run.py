@@ -17,7 +17,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from sim.frames import Frame
-from sim.mrclam import load_run
+from sim.mrclam import DatasetError, load_run
 from sim.params import Params
 from sim.replay import groundtruth_at, initial_pose, landmark_positions, mrclam_frames
 from sim.scenario import RobotSpec, Scenario
@@ -76,6 +76,22 @@ def _merged(replays: dict) -> list:
     return list(heapq.merge(*streams, key=lambda x: (x[0], x[1])))
 
 
+def select_robots(run, robots: Sequence[str] | None) -> list[str]:
+    """The robots of ``run`` to replay: ``robots`` in the order given, or all (sorted) if None.
+
+    DatasetError (a bad-input error) for an empty list, a repeated id or an id the run lacks.
+    """
+    have = sorted(run.robots)
+    if robots is None:
+        return have
+    robots = list(robots)
+    bad = sorted({r for r in robots if r not in run.robots})
+    if not robots or bad or len(set(robots)) != len(robots):
+        why = "no robots" if not robots else (f"unknown {bad}" if bad else "a robot named twice")
+        raise DatasetError("--robots", f"{','.join(robots) or '(empty)'}: {why}; the run has {', '.join(have)}")
+    return robots
+
+
 def simulate_dataset(folder: str | Path, methods: Sequence[str] = (), fusion: FusionParams = FusionParams(),
                      robots: Sequence[str] | None = None, t_end: float | None = None,
                      params: Params = MRCLAM_PARAMS, fuse_every_s: float = 2.0, seed: int = 1,
@@ -85,7 +101,7 @@ def simulate_dataset(folder: str | Path, methods: Sequence[str] = (), fusion: Fu
     robots : subset of "r1".."r5" (default all); t_end : stop after this many seconds.
     """
     run = load_run(folder)
-    robots = list(robots or sorted(run.robots))
+    robots = select_robots(run, robots)
     sc = _scenario(run, robots, params, f"mrclam-{Path(folder).name}")
     replays = {r: mrclam_frames(run, r, t_end=t_end) for r in robots}
     filters = {r: FastSLAM2(params, initial_pose(run, r), np.random.default_rng([seed, 1, i]),

@@ -106,6 +106,22 @@ def test_up_dataset_lockstep_equals_simulate_dataset(tmp_path, reference):
     assert json.loads((out / "status.json").read_text()).keys() == set(ROBOTS)
 
 
+def test_up_dataset_subset_of_robots_equals_simulate_dataset(tmp_path):
+    """``--robots r3,r1``: only those robot processes run, in that order, as the in-process replay."""
+    robots = ["r3", "r1"]
+    ref = simulate_dataset(SLICE, methods=["mp"], robots=robots)
+    out = tmp_path / "up"
+    _up(out, "--pace", "lockstep", "--fusion", "mp", "--robots", ",".join(robots))
+    assert set(ref.final_local) == set(robots)
+    _same_local_maps(out, ref)
+    got = np.load(out / "maps.npz")
+    assert not any(k.startswith(("local_r2", "local_r4", "local_r5")) for k in got.files), got.files
+    for rid, f in ref.final_fused["mp"].items():
+        np.testing.assert_allclose(got[f"fused_mp_{rid}_xy"], f.positions, rtol=0, atol=1e-6)
+    assert json.loads((out / "status.json").read_text()).keys() == set(robots)
+    assert sorted(p.name for p in (out / "logs").iterdir()) == ["r1.log", "r3.log", "world.log"]
+
+
 def test_up_dataset_paced(tmp_path):
     out = tmp_path / "paced"
     _up(out, "--pace", "4", "--duration", "6", "--fusion", "mp")
@@ -140,7 +156,16 @@ def test_up_dataset_respawns_a_killed_robot(tmp_path, reference):
 
 
 def test_up_dataset_bad_arguments(tmp_path):
-    for extra in (["--dataset", "kitti:/tmp"], ["--dataset", f"mrclam:{SLICE}", "--steps", "10"]):
+    for extra in (["--dataset", "kitti:/tmp"], ["--dataset", f"mrclam:{SLICE}", "--steps", "10"],
+                  ["--dataset", f"mrclam:{SLICE}", "--robots", "r1,r9"],
+                  ["--dataset", f"mrclam:{SLICE}", "--robots", "r1,r1"],
+                  ["--dataset", f"mrclam:{SLICE}", "--robots", ","]):
         res = subprocess.run(CLI + ["up", *extra, "--out", str(tmp_path / "o")], capture_output=True,
                              text=True, timeout=60)
         assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    o = str(tmp_path / "o")
+    for cmd in (["up", "--out", o], ["simulate", "--out", o], ["world"], ["robot", "--id", "r1"]):
+        res = subprocess.run(CLI + [*cmd, "--robots", "r1"], capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and "--robots applies to --dataset runs only" in res.stderr, (cmd, res.stderr)
+        # (--robots is for datasets: a scenario lists its robots)
+    assert not (tmp_path / "o").exists()

@@ -62,6 +62,9 @@ def config_from_args(args):
     from swarm.cli.simulate import parse_methods
     from swarm.node.config import RobotConfig, load_scenario, parse_fault, parse_pace, with_fault
 
+    from swarm.node.dataset import robot_list
+
+    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     dataset = None
     if getattr(args, "dataset", None) is not None:
         import dataclasses
@@ -70,7 +73,7 @@ def config_from_args(args):
 
         if args.fuse_every is not None and args.fuse_every < 1:
             raise UsageError("--fuse-every must be >= 1")
-        p = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every))
+        p = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every), robot_list(args.robots))
         sc = p.scenario
         if args.id in p.robot:
             dataset = p.robot[args.id]

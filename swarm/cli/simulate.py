@@ -72,8 +72,10 @@ def run(args) -> int:
     from swarm.report.files import prepare_dir
     from swarm.report.summary import build_metrics
     from swarm.report.write import write_outputs
+    from swarm.node.dataset import robot_list
     from swarm.runner import simulate
 
+    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     out = prepare_dir(args.out)
     if args.dataset is not None:
         res, wall = run_dataset(args)
@@ -110,7 +112,9 @@ def run_dataset(args):
 
     folder = parse_dataset(args.dataset)
     extra = {} if args.fuse_every is None else {"fuse_every_s": args.fuse_every * TICK}
-    robots = [r.strip() for r in args.robots.split(",")] if args.robots else None
+    from swarm.node.dataset import robot_list
+
+    robots = robot_list(args.robots, args.dataset)
     methods = parse_methods(args.fusion, robots is not None and len(robots) < 2)
     t0 = time.perf_counter()
     with progress_bar(100, f"replay {folder}", args.progress) as update:

@@ -43,6 +43,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="the world replays a real dataset (UTIAS MRCLAM run folder) instead of a scenario; "
                         "--pace factor = dataset seconds per wall second")
     p.add_argument("--duration", type=float, default=None, help="dataset: replay only the first SECONDS")
+    p.add_argument("--robots", default=None, metavar="R1,R2,...",
+                   help="dataset: run only these robots (default all)")
     p.add_argument("--pace", default="lockstep", help="realtime | <factor> | lockstep (default lockstep)")
     p.add_argument("--swarm", default=None, help="swarm name (default up<pid>)")
     p.add_argument("--out", default="out/up", help="output directory (default out/up)")
@@ -70,6 +72,7 @@ def _argv(args, sc_steps: int | None, swarm: str) -> list[str]:
     out = ["--seed", str(args.seed), "--swarm", swarm, "--pace", args.pace, "--no-multicast-scouting"]
     if args.dataset is not None:
         out += ["--dataset", args.dataset]
+        out += ["--robots", args.robots] if args.robots is not None else []
         return out + (["--duration", repr(args.duration)] if args.duration is not None else [])
     out += ["--scenario", args.scenario]
     return out + (["--steps", str(sc_steps)] if sc_steps is not None else [])
@@ -101,6 +104,9 @@ def run(args) -> int:
     from swarm.node.config import parse_fault, with_fault
     from swarm.report.files import prepare_dir, write_json
 
+    from swarm.node.dataset import robot_list
+
+    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     dataset = None
     if args.dataset is not None:
         from swarm.cli.errors import UsageError
@@ -110,7 +116,7 @@ def run(args) -> int:
             raise UsageError("--fuse-every must be >= 1")
         if args.steps is not None:
             raise UsageError("--steps does not apply to --dataset (use --duration SECONDS)")
-        dataset = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every))
+        dataset = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every), robot_list(args.robots))
         sc = dataset.scenario
     else:
         sc = load_scenario(args.scenario, args.steps, args.fuse_every)

@@ -36,6 +36,9 @@ def run(args) -> int:
     from sim.world_node import WorldConfig, WorldNode
     from swarm.node.config import load_scenario, parse_pace
 
+    from swarm.node.dataset import robot_list
+
+    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     source = None
     if args.dataset is not None:
         from swarm.cli.errors import UsageError
@@ -43,7 +46,7 @@ def run(args) -> int:
 
         if args.resume:
             raise UsageError("--resume is not supported with --dataset")
-        source = DatasetWorld(plan(parse(args.dataset), args.duration))
+        source = DatasetWorld(plan(parse(args.dataset), args.duration, robots=robot_list(args.robots)))
         sc = source.scenario
     else:
         sc = load_scenario(args.scenario, args.steps)

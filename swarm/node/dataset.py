@@ -57,14 +57,16 @@ class DatasetPlan:
                 "dropped_unknown_barcodes": dict(self.run.dropped), "tick_s": TICK}
 
 
-def plan(folder: str | Path, t_end: float | None = None, fuse_every_s: float = 2.0) -> DatasetPlan:
-    """The replay plan of an MRCLAM run folder (first ``t_end`` seconds), as ``simulate_dataset``."""
+def plan(folder: str | Path, t_end: float | None = None, fuse_every_s: float = 2.0,
+         robots: list[str] | None = None) -> DatasetPlan:
+    """The replay plan of an MRCLAM run folder (first ``t_end`` seconds, ``robots`` or all),
+    as ``simulate_dataset`` makes it."""
     from sim.mrclam import load_run
     from sim.replay import mrclam_frames
-    from swarm.dataset_run import MRCLAM_PARAMS, _merged, _scenario
+    from swarm.dataset_run import MRCLAM_PARAMS, _merged, _scenario, select_robots
 
     run = load_run(folder)
-    robots = sorted(run.robots)
+    robots = select_robots(run, robots)
     sc = _scenario(run, robots, MRCLAM_PARAMS, f"mrclam-{Path(folder).name}")
     replays = {r: mrclam_frames(run, r, t_end=t_end) for r in robots}
     merged = _merged(replays)
@@ -162,6 +164,25 @@ def add_dataset_args(p) -> None:
     p.add_argument("--dataset", default=None, metavar="mrclam:DIR",
                    help="replay a real dataset (UTIAS MRCLAM run folder) instead of a scenario")
     p.add_argument("--duration", type=float, default=None, help="dataset: replay only the first SECONDS")
+    p.add_argument("--robots", default=None, metavar="R1,R2,...",
+                   help="dataset: replay only these robots (default all; every node of a run needs the same list)")
+
+
+def robot_list(text: str | None, dataset: str | None = "given") -> list[str] | None:
+    """``--robots r1,r3`` -> ["r1", "r3"] (None if not given).
+
+    UsageError if it names nobody, or if there is no ``dataset`` (scenarios fix their robots).
+    """
+    from swarm.cli.errors import UsageError
+
+    if text is None:
+        return None
+    if dataset is None:
+        raise UsageError("--robots applies to --dataset runs only (a scenario lists its robots)")
+    robots = [r.strip() for r in text.split(",") if r.strip()]
+    if not robots:
+        raise UsageError(f"--robots {text!r} names no robot")
+    return robots
 
 
 def fuse_every_s(fuse_every: int | None) -> float:
