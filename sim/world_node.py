@@ -135,14 +135,18 @@ class WorldNode:
         return got
 
     def _fast_forward(self, robot_steps: dict[str, int]) -> None:
-        """Re-simulate (archive only) up to the furthest robot's step; count their acks."""
-        target = min(max(robot_steps.values(), default=0), self.cfg.scenario.steps)
-        while self.world.step < target:
+        """Re-simulate (archive only) until every robot's archive holds the frame it is at; count acks.
+
+        A robot's step is its frame number (a scenario: the world step; a dataset: the
+        robot's own frame count), so this reaches the furthest robot in either case.
+        """
+        while self.world.step < self.cfg.scenario.steps and any(
+                len(self.archive[r]) < k for r, k in robot_steps.items() if r in self.archive):
             self._advance(publish=False)
         for r, k in robot_steps.items():
             self.acked[r] = max(self.acked[r], k)
-        self.resumed_from = target
-        self._log(f"resumed: re-simulated {target} steps (robots at {robot_steps})")
+        self.resumed_from = self.world.step
+        self._log(f"resumed: re-simulated {self.world.step} steps (robots at {robot_steps})")
 
     def _advance(self, publish: bool) -> int:
         """One world step: truth, CommGraph, frames into the archive (and out, if ``publish``).

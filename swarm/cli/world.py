@@ -21,7 +21,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="seconds to keep serving truth/archive after the last step (default 10)")
     p.add_argument("--resume", action="store_true",
                    help="restart of a lost world: ask the live robots their steps, re-simulate (deterministic "
-                        "for the scenario and seed) up to the furthest one and go on from there")
+                        "for the scenario and seed, or the dataset) up to the furthest one and go on from there")
     p.add_argument("--resume-wait", type=float, default=10.0,
                    help="--resume: seconds to wait for every live robot's status (default 10)")
     add_zenoh_args(p)
@@ -35,17 +35,13 @@ def run(args) -> int:
     from protocol.zruntime import quiet_zenoh
     from sim.world_node import WorldConfig, WorldNode
     from swarm.node.config import load_scenario, parse_pace
-
     from swarm.node.dataset import robot_list
 
     robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     source = None
     if args.dataset is not None:
-        from swarm.cli.errors import UsageError
         from swarm.node.dataset import DatasetWorld, parse, plan
 
-        if args.resume:
-            raise UsageError("--resume is not supported with --dataset")
         source = DatasetWorld(plan(parse(args.dataset), args.duration, robots=robot_list(args.robots)))
         sc = source.scenario
     else:
