@@ -22,9 +22,14 @@ import numpy as np
 
 from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, array_specs
 from protocol.errors import MALFORMED, SCHEMA, SHAPE, TOO_LARGE, VERSION, ProtocolError
-from protocol.messages import MESSAGE_TYPES
+from protocol.messages import MESSAGE_TYPES as CORE_TYPES
+from protocol.results import RobotResult, TruthLog
 
-__all__ = ["ALLOWED_DTYPES", "Limits", "DEFAULT_LIMITS", "encode", "decode"]
+__all__ = ["ALLOWED_DTYPES", "Limits", "DEFAULT_LIMITS", "MESSAGE_TYPES", "encode", "decode"]
+
+#: kind literal -> model class: every wire message (``protocol.messages``) and the
+#: end-of-run collection messages (``protocol.results``); the decoder's dispatch table
+MESSAGE_TYPES: dict[str, type[Message]] = {**CORE_TYPES, "robot_result": RobotResult, "truth_log": TruthLog}
 
 ALLOWED_DTYPES = ("float32", "float64", "int32", "int64", "bool", "uint8")
 _ENVELOPE = frozenset(("dtype", "shape", "data"))

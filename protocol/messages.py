@@ -225,7 +225,8 @@ class GroundTruth(Message):
         return self.poses[self.robots.index(robot)]
 
 
-#: kind literal -> model class (the codec's dispatch table).
+#: kind literal -> model class of the core messages (``protocol.codec.MESSAGE_TYPES`` adds
+#: the end-of-run collection messages of ``protocol.results``).
 MESSAGE_TYPES: dict[str, type[Message]] = {
     "sensor_frame": SensorFrame, "map_summary": MapSummary, "fused_map": FusedMap,
     "step_done": StepDone, "comm_graph": CommGraph, "status": Status, "ground_truth": GroundTruth,

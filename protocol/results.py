@@ -5,7 +5,7 @@ Keys (``S`` swarm, ``R`` robot)::
     cslam/S/result/R     RobotResult   robot R's queryable (ready once its run is done)
     cslam/S/truthlog     TruthLog      world's queryable: full true trajectories
 
-Both classes are registered in ``protocol.messages.MESSAGE_TYPES`` on import, so
+``protocol.codec.MESSAGE_TYPES`` lists both next to the core messages, so
 ``protocol.codec.decode`` handles them like every other message.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pydantic import Field
 from protocol import keys
 from protocol.base import ArraySpec, Message, fail
 from protocol.errors import SCHEMA
-from protocol.messages import MESSAGE_TYPES, Name
+from protocol.messages import Name
 
 Uint = Annotated[int, Field(ge=0, le=2**63 - 1)]
 
@@ -109,6 +109,3 @@ class TruthLog(Message):
     def _bound(self) -> dict[str, int]:
         return {"R": len(self.robots)}
 
-
-MESSAGE_TYPES.setdefault("robot_result", RobotResult)
-MESSAGE_TYPES.setdefault("truth_log", TruthLog)

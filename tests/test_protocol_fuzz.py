@@ -9,9 +9,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol.codec import Limits, decode, encode
+from protocol.codec import MESSAGE_TYPES, Limits, decode, encode
 from protocol.errors import ProtocolError
-from protocol.messages import (MESSAGE_TYPES, CommGraph, FusedMap, GroundTruth, MapSummary,
+from protocol.messages import (CommGraph, FusedMap, GroundTruth, MapSummary,
                                Message, SensorFrame, Status, StepDone)
 
 FUZZ = settings(derandomize=True, max_examples=120, deadline=None,

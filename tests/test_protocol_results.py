@@ -74,3 +74,14 @@ def test_inconsistent_counts_rejected():
     assert err.value.reason == "schema"
     with pytest.raises(ProtocolError):
         TruthLog(step=0, done=False, robots=["r1"], traj=np.zeros((2, 1, 3)), landmarks=np.zeros((0, 2)))
+
+
+def test_result_kinds_decode_without_importing_protocol_results_first():
+    """The codec's dispatch table lists the collection messages itself (no registration on import)."""
+    import subprocess
+    import sys
+
+    code = ("from protocol.codec import MESSAGE_TYPES; import protocol.messages as m; "
+            "assert {'robot_result', 'truth_log'} <= set(MESSAGE_TYPES); "
+            "assert 'robot_result' not in m.MESSAGE_TYPES")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
