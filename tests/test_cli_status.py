@@ -297,3 +297,12 @@ def test_table_shows_lost_peers_checkpoint_resume_and_a_lost_world(capsys):
     assert "r2:0.4s r3:7.2s lost" in lines["r1"] and "stale=2" in lines["r1"]
     assert "ckpt 700, resumed 300 +400 in 1.5s, world lost" in lines["r1"]
     assert "lost" not in lines["r2"] and " done " in lines["r2"] and "ckpt" not in lines["r2"]
+
+
+def test_cli_start_up_does_not_import_scipy_optimize():
+    """Every ``cslam`` process builds the whole parser; scipy.optimize alone took ~0.45 s of a
+    cold ``cslam status`` (0.78 -> 0.30 s with nothing to ask). Association imports it lazily."""
+    code = ("import sys; from swarm.cli.main import build_parser; build_parser(); "
+            "import swarm.fusion, swarm.node.config; "
+            "assert 'scipy.optimize' not in sys.modules, sorted(m for m in sys.modules if m.startswith('scipy'))")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=_env())

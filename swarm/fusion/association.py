@@ -25,7 +25,6 @@ from itertools import combinations
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from swarm.fusion.types import RobotMap, local_estimates, spread_covariances
 
@@ -56,6 +55,8 @@ def mahalanobis2(z: np.ndarray, s: np.ndarray, mu: np.ndarray, c: np.ndarray) ->
 
 def _assign(cost: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Optimal one-to-one assignment of rows to columns among entries <= threshold."""
+    from scipy.optimize import linear_sum_assignment  # here: scipy.optimize costs ~0.45 s to import
+
     if cost.size == 0:
         return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
     gated = np.where(cost <= threshold, cost, 1e6 * (1.0 + threshold))
