@@ -30,7 +30,7 @@ from typing import Any
 
 import zenoh
 
-from protocol.zruntime import reserve_rx_threads
+from protocol.zruntime import reserve_runtime_threads
 
 MODES = ("peer", "client", "router")
 _RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
@@ -208,10 +208,10 @@ class _Inserter:
 def open_session(opts: ZenohOptions) -> Iterator[zenoh.Session]:
     """Open a Zenoh session for `opts` in a with-block; `TransportError` if it fails.
 
-    Reserves Zenoh's RX worker threads first (``protocol.zruntime``: a cut-off peer's
-    closing link must not stall the live ones).
+    Reserves Zenoh's runtime worker threads first (``protocol.zruntime``: a cut-off
+    peer's closing link must not stall the live ones).
     """
-    reserve_rx_threads()
+    reserve_runtime_threads()
     config = build_config(opts)
     try:
         session = zenoh.open(config)

@@ -1,16 +1,18 @@
-"""Process-wide settings of Zenoh's runtime: its logging and its RX worker threads.
+"""Process-wide settings of Zenoh's runtime: its logging and its worker threads.
 
 Both must be set before the first session opens; ``protocol.transport.open_session``
-calls :func:`reserve_rx_threads` itself.
+calls :func:`reserve_runtime_threads` itself.
 
-Why RX threads matter (found with the partition test, ``tests/test_partition.py``):
+Why worker threads matter (found with the partition test, ``tests/test_partition.py``):
 Zenoh's TCP links set SO_LINGER to 10 s, so when a link whose peer has become
 unreachable is closed (its lease expired, the kernel still holds unsent bytes), the
-``close()`` blocks the RX worker thread that runs it for up to 10 s. Zenoh's RX
-runtime has as many workers as the machine has cores (2 here): two peers cut off at
-once stalled every RX thread, and the node stopped receiving from the peers it could
-still reach (frames, queries, everything) for 10 s and more. With one RX thread per
-peer that may be lost at once, plus spare ones, the live links keep being served.
+``close()`` blocks the thread that drops the link for up to 10 s. That is a worker of
+Zenoh's RX runtime (seen with gdb), or of its TX or net runtime when the last reference
+goes there. The runtimes have one worker per core by default (the TX runtime a single
+one): two peers cut off at once stalled every RX thread, and the node stopped receiving
+from the peers it could still reach (frames, queries, everything) for 10 s and more; a
+blocked TX thread stops the keep-alives to the live peers, whose leases then expire.
+With more workers than peers that may be lost at once, the live links keep being served.
 """
 from __future__ import annotations
 
@@ -19,23 +21,25 @@ import sys
 
 import zenoh
 
-#: RX worker threads we ask Zenoh for; idle workers sleep (a parked thread each)
-RX_WORKER_THREADS = 16
+#: worker threads we ask of Zenoh's runtimes; idle workers sleep (a parked thread each)
+RUNTIME_THREADS = {"rx": 16, "tx": 8, "net": 8}
 _ENV = "ZENOH_RUNTIME"
 
 _log_routed = False
 
 
-def reserve_rx_threads(n: int = RX_WORKER_THREADS) -> str | None:
-    """Ask Zenoh's RX runtime for ``n`` worker threads via ``ZENOH_RUNTIME``.
+def reserve_runtime_threads(threads: dict[str, int] | None = None) -> str | None:
+    """Ask Zenoh's runtimes for worker threads (runtime name -> count) via ``ZENOH_RUNTIME``.
 
-    Effective only before this process first opens a Zenoh link (Zenoh reads the
-    variable when its runtimes start). A ``ZENOH_RUNTIME`` the user set is kept as it is.
-    Returns the value now in the environment (None if the user's was kept).
+    Default :data:`RUNTIME_THREADS`. Effective only before this process first opens a
+    Zenoh session (Zenoh reads the variable when its runtimes start). A
+    ``ZENOH_RUNTIME`` the user set is kept as it is. Returns the value now in the
+    environment (None if the user's was kept).
     """
     if _ENV in os.environ:
         return None
-    os.environ[_ENV] = f"(rx: (worker_threads: {int(n)}))"
+    spec = ", ".join(f"{name}: (worker_threads: {int(n)})" for name, n in (threads or RUNTIME_THREADS).items())
+    os.environ[_ENV] = f"({spec})"
     return os.environ[_ENV]
 
 

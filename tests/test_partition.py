@@ -14,7 +14,8 @@ a client of the world run inside H) prints the fused maps and status samples.
 
 Asserted:
 - before the cut every robot sees 3 live peers and fuses all 4 maps;
-- after the cut, within the lease + 6 s, every robot's ``peers_alive`` is its own half;
+- after the cut, within the lease + Zenoh's 10 s TCP linger + 2 s (usually 2-4 s; see
+  protocol/zruntime.py), every robot's ``peers_alive`` is its own half;
   from peer_ttl (1 s) + 0.5 s later until the heal, every fused map lists only robots of
   its own half (the peer-loss policy fuses a lost peer's last map until its ttl), and
   every robot keeps stepping and its fusion round count keeps advancing (both halves fuse);
@@ -45,6 +46,7 @@ HALVES = {"A": ["r1", "r2"], "B": ["r3", "r4"]}
 TOL_M = 0.5  # fused maps of the robots at one fusion step, after healing
 LEASE_S = H.LEASE_MS / 1000
 PEER_TTL_S = 1.0  # robots stop fusing a lost peer's last map this long after receiving it
+LINGER_S = 10.0  # Zenoh's TCP SO_LINGER: closing a link to a cut-off peer can stall a thread this long
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -227,7 +229,7 @@ def test_partition_both_halves_run_on_and_reconverge(tmp_path):
         net.cut()
         isolated = {r: set(HALVES[half_of[r]]) - {r} for r in everyone}
         try:
-            H.poll(lambda: _peers_are(isolated)(mon), LEASE_S + 6, "each half to see only itself", 0.1, check)
+            H.poll(lambda: _peers_are(isolated)(mon), LEASE_S + LINGER_S + 2, "each half to see only itself", 0.1, check)
         except TimeoutError:
             print(mon.last_status())
             raise

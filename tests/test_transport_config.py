@@ -158,13 +158,15 @@ def test_free_tcp_port_is_bindable():
     assert loopback_endpoint(port) == f"tcp/127.0.0.1:{port}"
 
 
-def test_reserve_rx_threads_sets_zenoh_runtime_unless_the_user_did(monkeypatch):
-    """RX workers for cut-off peers' lingering closes (protocol.zruntime); a user's ZENOH_RUNTIME wins."""
+def test_reserve_runtime_threads_sets_zenoh_runtime_unless_the_user_did(monkeypatch):
+    """Workers for cut-off peers' lingering closes (protocol.zruntime); a user's ZENOH_RUNTIME wins."""
     from protocol import zruntime
 
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
-    assert zruntime.reserve_rx_threads(9) == "(rx: (worker_threads: 9))"
-    assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 9))"
+    want = "(rx: (worker_threads: 16), tx: (worker_threads: 8), net: (worker_threads: 8))"
+    assert zruntime.reserve_runtime_threads() == want and os.environ["ZENOH_RUNTIME"] == want
+    monkeypatch.delenv("ZENOH_RUNTIME")
+    assert zruntime.reserve_runtime_threads({"rx": 9}) == "(rx: (worker_threads: 9))"
     monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 3))")
-    assert zruntime.reserve_rx_threads() is None
+    assert zruntime.reserve_runtime_threads() is None
     assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 3))"
