@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from swarm.gauss import inv2
+from swarm.rankstats import spearman
 
 
 def map_errors(ids: np.ndarray, xy: np.ndarray, truth: np.ndarray) -> dict:
@@ -56,10 +57,8 @@ def first_seen_trend(first_seen: np.ndarray, errors: np.ndarray) -> dict:
     """
     if len(errors) < 3:
         return {"spearman_rho": float("nan"), "p_value": float("nan"), "n": int(len(errors))}
-    from scipy import stats  # imported here: scipy.stats costs ~1 s of start-up
-
-    res = stats.spearmanr(first_seen, errors)
-    return {"spearman_rho": float(res.statistic), "p_value": float(res.pvalue), "n": int(len(errors))}
+    rho, p = spearman(first_seen, errors)  # as scipy.stats.spearmanr, without its ~1 s import
+    return {"spearman_rho": rho, "p_value": p, "n": int(len(errors))}
 
 
 def nanmean(values) -> float:
