@@ -301,8 +301,11 @@ def test_table_shows_lost_peers_checkpoint_resume_and_a_lost_world(capsys):
 
 def test_cli_start_up_does_not_import_scipy_optimize():
     """Every ``cslam`` process builds the whole parser; scipy.optimize alone took ~0.45 s of a
-    cold ``cslam status`` (0.78 -> 0.30 s with nothing to ask). Association imports it lazily."""
+    cold ``cslam status`` (0.78 -> 0.30 s with nothing to ask). Association imports it lazily;
+    the metrics' Spearman trend does without scipy.stats (~0.9 s of every ``cslam simulate``)."""
     code = ("import sys; from swarm.cli.main import build_parser; build_parser(); "
-            "import swarm.fusion, swarm.node.config; "
-            "assert 'scipy.optimize' not in sys.modules, sorted(m for m in sys.modules if m.startswith('scipy'))")
+            "import swarm.fusion, swarm.node.config; from swarm.metrics import first_seen_trend; "
+            "first_seen_trend([1, 2, 3, 4], [0.1, 0.3, 0.2, 0.5]); "
+            "assert not {'scipy.optimize', 'scipy.stats'} & set(sys.modules), "
+            "sorted(m for m in sys.modules if m.startswith('scipy'))")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=_env())
