@@ -64,7 +64,7 @@ def config_from_args(args):
 
     from swarm.node.dataset import robot_list
 
-    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
+    robots = robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     dataset = None
     if getattr(args, "dataset", None) is not None:
         import dataclasses
@@ -73,7 +73,7 @@ def config_from_args(args):
 
         if args.fuse_every is not None and args.fuse_every < 1:
             raise UsageError("--fuse-every must be >= 1")
-        p = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every), robot_list(args.robots))
+        p = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every), robots)
         sc = p.scenario
         if args.id in p.robot:
             dataset = p.robot[args.id]

@@ -75,10 +75,10 @@ def run(args) -> int:
     from swarm.node.dataset import robot_list
     from swarm.runner import simulate
 
-    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
+    robots = robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     out = prepare_dir(args.out)
     if args.dataset is not None:
-        res, wall = run_dataset(args)
+        res, wall = run_dataset(args, robots)
     else:
         sc = load(args)
         methods = parse_methods(args.fusion, len(sc.robots) < 2)
@@ -106,15 +106,12 @@ def parse_dataset(text: str) -> str:
     return folder
 
 
-def run_dataset(args):
-    """Replay the dataset of ``--dataset``; returns (RunResult, wall seconds)."""
+def run_dataset(args, robots: list[str] | None = None):
+    """Replay the dataset of ``--dataset`` (``robots`` of it, default all); returns (RunResult, wall seconds)."""
     from swarm.dataset_run import TICK, simulate_dataset
 
     folder = parse_dataset(args.dataset)
     extra = {} if args.fuse_every is None else {"fuse_every_s": args.fuse_every * TICK}
-    from swarm.node.dataset import robot_list
-
-    robots = robot_list(args.robots, args.dataset)
     methods = parse_methods(args.fusion, robots is not None and len(robots) < 2)
     t0 = time.perf_counter()
     with progress_bar(100, f"replay {folder}", args.progress) as update:

@@ -106,7 +106,7 @@ def run(args) -> int:
 
     from swarm.node.dataset import robot_list
 
-    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
+    robots = robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     dataset = None
     if args.dataset is not None:
         from swarm.cli.errors import UsageError
@@ -116,7 +116,7 @@ def run(args) -> int:
             raise UsageError("--fuse-every must be >= 1")
         if args.steps is not None:
             raise UsageError("--steps does not apply to --dataset (use --duration SECONDS)")
-        dataset = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every), robot_list(args.robots))
+        dataset = plan(parse(args.dataset), args.duration, fuse_every_s(args.fuse_every), robots)
         sc = dataset.scenario
     else:
         sc = load_scenario(args.scenario, args.steps, args.fuse_every)

@@ -37,12 +37,12 @@ def run(args) -> int:
     from swarm.node.config import load_scenario, parse_pace
     from swarm.node.dataset import robot_list
 
-    robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
+    robots = robot_list(args.robots, args.dataset)  # UsageError for --robots without --dataset
     source = None
     if args.dataset is not None:
         from swarm.node.dataset import DatasetWorld, parse, plan
 
-        source = DatasetWorld(plan(parse(args.dataset), args.duration, robots=robot_list(args.robots)))
+        source = DatasetWorld(plan(parse(args.dataset), args.duration, robots=robots))
         sc = source.scenario
     else:
         sc = load_scenario(args.scenario, args.steps)
