@@ -23,13 +23,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import socket
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
+from protocol.ports import free_tcp_port  # noqa: F401  (re-exported: cslam and tests pick ports here)
+from protocol.unlinger import start_sweeper
 from protocol.zruntime import reserve_runtime_threads
 
 MODES = ("peer", "client", "router")
@@ -86,6 +87,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    default=None, help="JSON5/JSON/YAML Zenoh config file loaded first")
     g.add_argument("--no-multicast-scouting", action="store_true",
                    help="disable UDP multicast scouting")
+    g.add_argument("--no-gossip-scouting", action="store_true",
+                   help="disable gossip scouting: links only to --connect endpoints and from peers "
+                        "that connect here (for explicit topologies; see docs/zenoh-notes.md)")
     g.add_argument("--multicast-interface", default="auto",
                    help='multicast scouting interface ("lo" on loopback; default auto)')
     g.add_argument("--multicast-address", default="224.0.0.224:7446",
@@ -104,6 +108,7 @@ def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
         connect=tuple(ns.connect or ()),
         listen=tuple(ns.listen or ()),
         multicast_scouting=not ns.no_multicast_scouting,
+        gossip=not getattr(ns, "no_gossip_scouting", False),
         multicast_interface=ns.multicast_interface,
         multicast_address=ns.multicast_address,
         lease_ms=ns.lease_ms,
@@ -208,10 +213,12 @@ class _Inserter:
 def open_session(opts: ZenohOptions) -> Iterator[zenoh.Session]:
     """Open a Zenoh session for `opts` in a with-block; `TransportError` if it fails.
 
-    Reserves Zenoh's runtime worker threads first (``protocol.zruntime``: a cut-off
-    peer's closing link must not stall the live ones).
+    Reserves Zenoh's runtime worker threads first and starts the SO_LINGER sweeper
+    (``protocol.zruntime``, ``protocol.unlinger``): a cut-off peer's closing link must
+    not stall the live ones, nor outlive a new link to the same peer.
     """
     reserve_runtime_threads()
+    start_sweeper()
     config = build_config(opts)
     try:
         session = zenoh.open(config)
@@ -222,13 +229,6 @@ def open_session(opts: ZenohOptions) -> Iterator[zenoh.Session]:
         ) from exc
     with session:
         yield session
-
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 free right now (bind to port 0, read it, release it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def loopback_endpoint(port: int) -> str:

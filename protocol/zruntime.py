@@ -13,6 +13,9 @@ one): two peers cut off at once stalled every RX thread, and the node stopped re
 from the peers it could still reach (frames, queries, everything) for 10 s and more; a
 blocked TX thread stops the keep-alives to the live peers, whose leases then expire.
 With more workers than peers that may be lost at once, the live links keep being served.
+``protocol.unlinger`` now clears that SO_LINGER on every TCP socket of the process, so
+such a close no longer blocks at all; the spare workers stay as the second line (a
+system without ``/proc``, or a link closed before the sweeper saw it).
 """
 from __future__ import annotations
 

@@ -5,7 +5,11 @@ Topology (own network namespaces, unique names per run, deleted in ``finally``):
     ns A: r1, r2 (10.231.1.2) --veth-- ns H: world + monitor (10.231.1.1 | 10.231.2.1) --veth-- ns B: r3, r4 (10.231.2.2)
 
 H forwards IP between A and B, so the robots reach each other through it; every robot
-connects explicitly to the world and to every other robot (multicast off, lease 2 s).
+connects explicitly to the world and to every other robot (multicast and gossip scouting
+off, lease 2 s). Gossip stays off because the world listens on both of its addresses: with
+gossip a robot of A may link to the world through 10.231.2.1, which the cut makes
+unreachable, and its reconnection through 10.231.1.1 can race Zenoh's clean-up of the old
+link (the robot then stays connected but gets no frames; see docs/zenoh-notes.md).
 The run is paced in real time (``--pace realtime``) so nobody waits for lockstep acks.
 The cut is a blackhole route both ways (in A to B's subnet, in B to A's subnet): the
 world still reaches everybody, the halves do not reach each other. (Zenoh peers do not
@@ -14,8 +18,9 @@ a client of the world run inside H) prints the fused maps and status samples.
 
 Asserted:
 - before the cut every robot sees 3 live peers and fuses all 4 maps;
-- after the cut, within the lease + Zenoh's 10 s TCP linger + 2 s (usually 2-4 s; see
-  protocol/zruntime.py), every robot's ``peers_alive`` is its own half;
+- after the cut, within the lease + 4 s (measured 1.8-2.4 s: Zenoh's 10 s TCP linger on
+  closing a link to a cut-off peer no longer blocks, see protocol/unlinger.py), every
+  robot's ``peers_alive`` is its own half;
   from peer_ttl (1 s) + 0.5 s later until the heal, every fused map lists only robots of
   its own half (the peer-loss policy fuses a lost peer's last map until its ttl), and
   every robot keeps stepping and its fusion round count keeps advancing (both halves fuse);
@@ -46,7 +51,7 @@ HALVES = {"A": ["r1", "r2"], "B": ["r3", "r4"]}
 TOL_M = 0.5  # fused maps of the robots at one fusion step, after healing
 LEASE_S = H.LEASE_MS / 1000
 PEER_TTL_S = 1.0  # robots stop fusing a lost peer's last map this long after receiving it
-LINGER_S = 10.0  # Zenoh's TCP SO_LINGER: closing a link to a cut-off peer can stall a thread this long
+ISOLATION_S = LEASE_S + 4.0  # cut -> every robot sees only its half: 1.8-2.4 s measured (1.9-3.8 s with linger)
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -186,10 +191,6 @@ def _converged(mon: Monitor, t0: float, everyone: set[str]):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="open: passes alone and under normal load (about 20 of 20), but failed in 2 "
-                   "of 7 full CI runs and 2 of 5 runs with both cores busy: a robot of a half stops receiving from "
-                   "the world for > 14 s after the cut (its gap fetch from the archive and status replies time out); "
-                   "the RX/TX worker stall by Zenoh's 10 s TCP linger is fixed, this one is not understood yet")
 def test_partition_both_halves_run_on_and_reconverge(tmp_path):
     reason = _can_make_namespaces()
     if reason:
@@ -204,7 +205,7 @@ def test_partition_both_halves_run_on_and_reconverge(tmp_path):
         sc = H.scenario_file(tmp_path / "four.json", "swarm-8", robots=4, steps=40_000)
         swarm = f"p{os.getpid()}"
         common = ["--scenario", str(sc), "--seed", "5", "--swarm", swarm, "--pace", "realtime",
-                  "--no-multicast-scouting", "--lease-ms", str(H.LEASE_MS)]
+                  "--no-multicast-scouting", "--no-gossip-scouting", "--lease-ms", str(H.LEASE_MS)]
         robot_only = ["--peer-ttl", str(PEER_TTL_S)]
         port = {r: 7451 + i for i, r in enumerate(sorted(everyone))}
         ep = {r: f"tcp/{net.half_ip[half_of[r]]}:{port[r]}" for r in everyone}
@@ -233,7 +234,7 @@ def test_partition_both_halves_run_on_and_reconverge(tmp_path):
         net.cut()
         isolated = {r: set(HALVES[half_of[r]]) - {r} for r in everyone}
         try:
-            H.poll(lambda: _peers_are(isolated)(mon), LEASE_S + LINGER_S + 2, "each half to see only itself", 0.1, check)
+            H.poll(lambda: _peers_are(isolated)(mon), ISOLATION_S, "each half to see only itself", 0.1, check)
         except TimeoutError:
             print(mon.last_status())
             raise

@@ -136,11 +136,11 @@ def test_flags_parse_to_options():
     opts = _parse(["-m", "client", "-e", "tcp/127.0.0.1:1", "--connect", "tcp/127.0.0.1:2",
                    "-l", "tcp/127.0.0.1:3", "-c", "my.json5", "--no-multicast-scouting",
                    "--multicast-interface", "lo", "--multicast-address", "224.0.0.224:9999",
-                   "--lease-ms", "1234"])
+                   "--lease-ms", "1234", "--no-gossip-scouting"])
     assert opts == ZenohOptions(
         mode="client", connect=("tcp/127.0.0.1:1", "tcp/127.0.0.1:2"),
         listen=("tcp/127.0.0.1:3",), config_file="my.json5", multicast_scouting=False,
-        multicast_interface="lo", multicast_address="224.0.0.224:9999", lease_ms=1234)
+        multicast_interface="lo", multicast_address="224.0.0.224:9999", lease_ms=1234, gossip=False)
 
 
 def test_no_flags_give_default_options_and_alias_works():
@@ -170,3 +170,31 @@ def test_reserve_runtime_threads_sets_zenoh_runtime_unless_the_user_did(monkeypa
     monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 3))")
     assert zruntime.reserve_runtime_threads() is None
     assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 3))"
+
+
+def test_free_ports_are_outside_the_ephemeral_range(tmp_path):
+    """Listener ports no outgoing connection can take between picking and binding (protocol/ports.py)."""
+    import random
+
+    from protocol import ports
+
+    first, last = ports.ephemeral_range()
+    picked = {free_tcp_port() for _ in range(50)}
+    assert all(not first <= p <= last and p >= 1024 for p in picked) and len(picked) > 40
+    f = tmp_path / "range"
+    f.write_text("40000\t50000\n")
+    assert ports.ephemeral_range(str(f)) == (40000, 50000)
+    f.write_text("garbage")
+    assert ports.ephemeral_range(str(f)) == ports.DEFAULT_RANGE
+    assert ports.ephemeral_range(str(tmp_path / "missing")) == ports.DEFAULT_RANGE
+    assert ports.candidate_span(32768, 60999) == (ports.FLOOR, 32768)
+    assert ports.candidate_span(10500, 60999) == (61000, 65536)  # no room below: above
+    assert ports.candidate_span(2000, 65535) == (1024, 65536)
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        taken = held.getsockname()[1]
+
+        class _Always(random.Random):
+            def randrange(self, *_):
+                return taken
+        assert ports.free_tcp_port(rng=_Always()) != taken  # busy every try: the kernel's choice
