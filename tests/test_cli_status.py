@@ -281,21 +281,23 @@ def test_peer_mode_with_multicast_scouting():
     assert wall < 5.0
 
 
-def test_table_shows_lost_peers_checkpoint_resume_and_a_lost_world(capsys):
+def test_table_shows_lost_peers_checkpoint_resume_and_a_lost_world(capsys, monkeypatch):
     """Unit: the table's peers and state cells from a robot row's extra (swarm.node.status)."""
     from swarm.cli.status_view import print_table
+
+    monkeypatch.setenv("COLUMNS", "200")  # one line per robot
 
     row = {"id": "r1", "alive": True, "answered": True, "step": 700, "lag_s": 0.0, "landmarks_local": 30,
            "landmarks_fused": 41, "neff": 55.0, "peers_alive": ["r2"], "peer_map_age_s": {"r2": 0.4, "r3": 7.25},
            "rejected": {"stale": 2}, "pid": 42,
            "extra": {"lost": "r3", "checkpoint_step": 700, "resumed_from": 300, "catchup_steps": 400,
-                     "catchup_s": 1.52, "world_alive": False, "done": False}}
+                     "catchup_s": 1.52, "world_alive": False, "done": False, "rejoins": 2}}
     quiet = dict(row, id="r2", peers_alive=["r1"], peer_map_age_s={"r1": 0.3},
-                 extra={"lost": "", "checkpoint_step": None, "world_alive": True, "done": True})
+                 extra={"lost": "", "checkpoint_step": None, "world_alive": True, "done": True, "rejoins": 0})
     print_table({"world": None, "robots": [row, quiet]}, "sw", 0.5)
     lines = {ln.split()[1]: ln for ln in capsys.readouterr().out.splitlines() if ln.split()[1:2] in (["r1"], ["r2"])}
     assert "r2:0.4s r3:7.2s lost" in lines["r1"] and "stale=2" in lines["r1"]
-    assert "ckpt 700, resumed 300 +400 in 1.5s, world lost" in lines["r1"]
+    assert "ckpt 700, resumed 300 +400 in 1.5s, rejoined x2, world lost" in lines["r1"]
     assert "lost" not in lines["r2"] and " done " in lines["r2"] and "ckpt" not in lines["r2"]
 
 

@@ -16,6 +16,10 @@ Failure handling (see also ``swarm.node.robot``):
 - **World loss.** The robot keeps its maps and answers status/result queries (status
   ``extra.world_alive`` false) and goes on when a world comes back (``cslam world --resume``).
   It gives up with exit code 1 after ``--world-timeout`` seconds without a world.
+- **Rejoin.** Stuck for ``--stall-timeout`` seconds behind missing frames that the archive
+  does not send (frames after them keep arriving), or on SIGUSR1, the robot closes its Zenoh
+  session and opens a new one, keeping its state in memory; it then catches up from the
+  archive as after ``--resume`` (``swarm.node.rejoin``; status ``extra.rejoins``).
 - **Faults.** ``--fault offset:DX,DY`` or ``noise:SIGMA`` (optionally ``@FROM_STEP``) corrupts
   the maps it publishes exactly as ``cslam simulate`` does (default: the scenario's faults);
   noise takes the true landmarks from the world's truth queryable.
@@ -23,6 +27,8 @@ Failure handling (see also ``swarm.node.robot``):
 from __future__ import annotations
 
 import argparse
+import sys
+import threading
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -48,6 +54,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="restore the checkpoint in --state-dir and catch up")
     p.add_argument("--world-timeout", type=float, default=600.0,
                    help="seconds to wait for a lost world before exiting 1 (default 600)")
+    p.add_argument("--stall-timeout", type=float, default=15.0,
+                   help="seconds stuck behind missing frames the archive does not send before the robot "
+                        "rejoins on a new Zenoh session, keeping its state (default 15; 0: never)")
     p.add_argument("--fault", default=None, metavar="SPEC",
                    help="publish corrupted maps: offset:DX,DY or noise:SIGMA, optionally @FROM_STEP "
                         "(default: the scenario's faults)")
@@ -91,14 +100,14 @@ def config_from_args(args):
         raise UsageError("--publish-every must be >= 1")
     if args.resume and not args.state_dir:
         raise UsageError("--resume needs --state-dir")
-    if args.checkpoint_every < 0 or args.peer_ttl < 0:
-        raise UsageError("--checkpoint-every and --peer-ttl must be >= 0")
+    if args.checkpoint_every < 0 or args.peer_ttl < 0 or args.stall_timeout < 0:
+        raise UsageError("--checkpoint-every, --peer-ttl and --stall-timeout must be >= 0")
     methods = tuple(parse_methods(args.fusion, len(ids) < 2))
     return RobotConfig(args.id, ids.index(args.id), sc, args.seed, args.swarm, methods, publish_every,
                        fuse_every, parse_pace(args.pace) is None, wait_peers_s=args.wait_peers,
                        peer_ttl_s=args.peer_ttl, state_dir=args.state_dir,
                        checkpoint_every=args.checkpoint_every, resume=args.resume,
-                       world_timeout_s=args.world_timeout, dataset=dataset)
+                       world_timeout_s=args.world_timeout, stall_s=args.stall_timeout, dataset=dataset)
 
 
 def run(args) -> int:
@@ -108,14 +117,23 @@ def run(args) -> int:
     from swarm.cli.errors import UsageError
     from swarm.cli.world import _on_signals
     from swarm.node.checkpoint import CheckpointError
+    from swarm.node.rejoin import run_rejoining
     from swarm.node.robot import RobotNode
 
     cfg = config_from_args(args)
     quiet_zenoh()
-    with open_session(options_from_args(args)) as session:
+
+    def make_node(session, state):
         try:
-            node = RobotNode(session, cfg)
+            return RobotNode(session, cfg, restore=state)
         except CheckpointError as exc:
             raise UsageError(str(exc)) from None
-        _on_signals(node.stop.set)
-        return node.run()
+
+    term = threading.Event()
+
+    def on_signals(node) -> None:
+        _on_signals(lambda: (term.set(), node.stop.set()))
+
+    return run_rejoining(lambda: open_session(options_from_args(args)), make_node, on_signals,
+                         lambda text: print(f"cslam robot {cfg.robot}: {text}", file=sys.stderr, flush=True),
+                         terminated=term.is_set)

@@ -2,7 +2,7 @@
 
 Robot rows carry the Status fields plus ``extra`` (``swarm.node.status.robot_status``);
 the table shows lost peers in red next to their map ages and a state column with the
-checkpoint step, a resume and its catch-up, and a lost world.
+checkpoint step, a resume and its catch-up, rejoins, and a lost world.
 """
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def _peers_cell(r: dict) -> str:
 
 
 def _state_cell(r: dict) -> str:
-    """Checkpoint, resume/catch-up and world facts of a robot's ``extra``."""
+    """Checkpoint, resume/catch-up, rejoin and world facts of a robot's ``extra``."""
     x, parts = r.get("extra", {}), []
     if x.get("done"):
         parts.append("done")
@@ -78,6 +78,8 @@ def _state_cell(r: dict) -> str:
         caught = (f" +{x['catchup_steps']} in {x['catchup_s']:.1f}s" if x.get("catchup_s") is not None
                   else " catching up")
         parts.append(f"resumed {x['resumed_from']}{caught}")
+    if x.get("rejoins"):
+        parts.append(f"rejoined x{x['rejoins']}")
     if r["answered"] and x.get("world_alive") is False and not x.get("done"):
         parts.append("[red]world lost[/red]")
     return ", ".join(parts)

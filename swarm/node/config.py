@@ -104,6 +104,7 @@ class RobotConfig:
     checkpoint_every: int = 100
     resume: bool = False
     world_timeout_s: float = 600.0
+    stall_s: float = 15.0  # stuck this long behind a gap the archive does not fill: rejoin (0: never)
     dataset: object | None = None  # swarm.node.dataset.RobotPlan: frames of a dataset, rounds by tick
 
     @property

@@ -48,12 +48,14 @@ class FrameLoop:
                 if time.monotonic() - idle_since > IDLE_POLL_S:
                     self._fetch(self.sequencer.next_step, self.cfg.steps)
                     idle_since = time.monotonic()
+                    self.gap_pending = self.sequencer.gap() is not None
                 continue
             if self._take(key, payload):
                 idle_since = time.monotonic()
             gap = self.sequencer.gap()
             if gap is not None:
                 self._fetch(*gap)
+            self.gap_pending = self.sequencer.gap() is not None  # read by the stall watch
         self._drain()
 
     def _drain(self) -> None:
@@ -158,6 +160,7 @@ class FrameLoop:
         and the rounds after this frame run (``swarm.node.dataset``).
         """
         cfg, k = self.cfg, frame.step
+        self.stall.progress()
         if cfg.dataset is not None:
             from swarm.node.dataset import filter_frame
 

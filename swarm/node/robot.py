@@ -20,7 +20,10 @@ Failure policies (docs in ``swarm.cli.robot``):
 - comm range: peers' maps of step k are kept only if the world's CommGraph of step k
   links us (else counted in ``rejected.out_of_range``);
 - a bug in the filter thread: its traceback is logged and the node stops with exit code 1
-  (with a state dir, ``--resume`` goes on from the last checkpoint) rather than hang.
+  (with a state dir, ``--resume`` goes on from the last checkpoint) rather than hang;
+- stuck behind a gap the archive does not fill for ``stall_s``, or SIGUSR1: the node stops
+  and leaves ``rejoin_state``, and a new node on a new session goes on from it
+  (``swarm.node.rejoin``).
 """
 from __future__ import annotations
 
@@ -46,6 +49,7 @@ from swarm.node.frames import FrameLoop
 from swarm.node.inbox import Inbox
 from swarm.node.fusion import FusionWorker
 from swarm.node.record import Recorder
+from swarm.node.rejoin import Rejoining, StallWatch
 from swarm.node import checkpoint
 from swarm.node.state import CommGraphs, FrameSequencer, PeerMaps
 from swarm.node.status import Counters
@@ -53,10 +57,11 @@ from swarm.node.status import Counters
 _REL, _BLOCK, _DROP = zenoh.Reliability.RELIABLE, zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.DROP
 
 
-class RobotNode(FrameLoop, Inbox):
+class RobotNode(FrameLoop, Inbox, Rejoining):
     """One robot on an open ``session``; ``run()`` returns the exit code."""
 
-    def __init__(self, session: zenoh.Session, cfg: RobotConfig) -> None:
+    def __init__(self, session: zenoh.Session, cfg: RobotConfig, restore: dict | None = None) -> None:
+        """``restore``: the ``rejoin_state`` a previous node of this process left (else None)."""
         sc = cfg.scenario
         spec = sc.robots[cfg.index]
         self.session, self.cfg = session, cfg
@@ -89,12 +94,18 @@ class RobotNode(FrameLoop, Inbox):
         self._pending: list[MapSummary] = []
         self._gone: set[str] = set()
         self._decl: list = []
-        if cfg.resume:
-            self._resume()
+        self.stall = StallWatch(cfg.stall_s)
+        self.gap_pending = False  # the filter thread waits for steps the archive has not sent
+        if cfg.resume or restore is not None:
+            self._resume(restore)
+        if restore is not None:
+            self._carry_on(restore)
 
-    def _resume(self) -> None:
-        """Restore the checkpoint (CheckpointError if none fits) and plan the catch-up."""
-        data = checkpoint.read(checkpoint.path_for(self.cfg.state_dir, self.cfg.robot), self.cfg)
+    def _resume(self, data: dict | None = None) -> None:
+        """Restore ``data`` or the checkpoint (CheckpointError if none fits); plan the catch-up."""
+        from_file = data is None
+        if from_file:
+            data = checkpoint.read(checkpoint.path_for(self.cfg.state_dir, self.cfg.robot), self.cfg)
         step = checkpoint.restore(self, data)
         self.catchup = {"resumed_from": step, "t0": time.monotonic()}
         self.checkpoint_step = step
@@ -107,7 +118,7 @@ class RobotNode(FrameLoop, Inbox):
         for k in rounds:
             if rec.methods and k not in rec.fused[rec.methods[0]]:
                 self.fusion.submit(k, self.filter.summary(self.cfg.robot))  # its round was cut short
-        self._log(f"resumed from the checkpoint of step {step}")
+        self._log(f"resumed from {'the checkpoint' if from_file else 'the rejoin state'} of step {step}")
 
     def is_done(self) -> bool:
         """The last step is filtered and its fusion round (if any) recorded."""
@@ -128,6 +139,7 @@ class RobotNode(FrameLoop, Inbox):
                     self._handle(self.control_q.get(timeout=0.2))
                 except queue.Empty:
                     pass
+                self._check_stall()
                 if self.world_seen and not self.world_alive:
                     if self.is_done():
                         break
@@ -141,6 +153,7 @@ class RobotNode(FrameLoop, Inbox):
             threads[0].join(timeout=5)
             self.fusion.thread.join(timeout=5)
             self._final_checkpoint(threads[0])
+            self._leave_rejoin_state(threads[0])
             for d in reversed(self._decl):
                 d.undeclare()
         return code

@@ -50,7 +50,8 @@ def robot_status(node, now: float):
     extra: done, world_step, steps, fusion_rounds, fusion_waits_timed_out, archive_queries,
     world_alive, lost (comma-separated lost peers), fused_with (robots of the last fusion
     round), checkpoint_step, old_frames (frames of steps already applied or buffered:
-    replays, archive duplicates; dropped, not rejected), and after a resume resumed_from /
+    replays, archive duplicates; dropped, not rejected), rejoins (new sessions this
+    process opened, ``swarm.node.rejoin``), and after a resume or rejoin resumed_from /
     catchup_s / catchup_steps.
     ``peer_map_age_s`` covers lost peers too (their age keeps growing).
     """
@@ -65,7 +66,8 @@ def robot_status(node, now: float):
              "fusion_rounds": fw.rounds, "fusion_waits_timed_out": fw.waits_timed_out,
              "archive_queries": node.archive_queries, "world_alive": bool(node.world_alive),
              "lost": ",".join(lost), "fused_with": ",".join(fw.fused_with),
-             "checkpoint_step": node.checkpoint_step, "old_frames": node.old_frames}
+             "checkpoint_step": node.checkpoint_step, "old_frames": node.old_frames,
+             "rejoins": node.rejoins}
     if node.catchup is not None:
         extra.update({k: v for k, v in node.catchup.items() if k != "t0"})
     return Status(role="robot", id=cfg.robot, pid=os.getpid(), step=rec.step, lag_s=lag,

@@ -1,0 +1,129 @@
+"""Rejoin (swarm/node/rejoin.py): a robot drops its Zenoh session and opens a new one, keeping
+its state. In lockstep, r2 gets SIGUSR1 near step 300 under ``cslam up``; it rejoins on a new
+session, fetches what it missed from the archive, and the final local maps equal an
+uninterrupted run's bit for bit. Plus the stall watch that triggers a rejoin by itself.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import signal
+import subprocess
+
+import numpy as np
+import pytest
+
+from protocol import keys
+from protocol.errors import ProtocolError
+from protocol.messages import Status
+from protocol.transport import TransportError, ZenohOptions, open_session
+from swarm.node.collect import query
+from swarm.node.config import RobotConfig, load_scenario
+from swarm.node.rejoin import StallWatch
+from swarm.runner import simulate
+from test_resilience_restart import _kill_tree
+from test_resilience_support import CLI, poll
+
+STEPS, SEED, HUP_AT = 800, 3, 300
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_stall_watch_fires_only_behind_a_pending_gap():
+    clock = _Clock()
+    w = StallWatch(5.0, clock)
+    clock.t += 6
+    assert not w.stalled(False)  # no gap: waiting for the world is no stall (lockstep, world gone)
+    assert w.stalled(True)
+    w.progress()
+    clock.t += 4.9
+    assert not w.stalled(True) and w.idle_s() == pytest.approx(4.9)
+    clock.t += 0.2
+    assert w.stalled(True)
+    assert not StallWatch(0.0, clock).stalled(True)  # 0: off
+
+
+def test_a_stalled_node_asks_to_rejoin_and_leaves_its_state():
+    from swarm.node.robot import RobotNode
+
+    cfg = RobotConfig("r1", 0, load_scenario("paper-square", 120), 5, "t", ("mp",), 40, 40, True, stall_s=2.0)
+    node = RobotNode(None, cfg)
+    clock = _Clock()
+    node.stall = StallWatch(2.0, clock)
+    node.gap_pending = True
+    node._check_stall()
+    assert node.rejoin_reason is None and not node.stop.is_set()
+    clock.t += 3
+    node._check_stall()
+    assert node.rejoin_reason.startswith("stalled: no frame applied for 3 s") and node.stop.is_set()
+
+    class _Done:
+        def is_alive(self):
+            return False
+
+    node.counters.reject("cslam/t/map/r2", ProtocolError("malformed", "bad"))
+    node.archive_queries, node.checkpoint_step = 7, None
+    node._leave_rejoin_state(_Done())
+    state = node.rejoin_state
+    assert state["process"]["rejoins"] == 1 and state["next_step"] == node.sequencer.next_step
+    again = RobotNode(None, cfg, restore=state)  # the next node of the process
+    assert again.rejoins == 1 and again.catchup["resumed_from"] == 0
+    assert again.counters.snapshot()["rejected"]["malformed"] == 1  # counts go on across sessions
+    assert again.archive_queries == 7 and again.checkpoint_step is None  # no checkpoint file was written
+
+
+@pytest.mark.slow
+def test_sigusr1_rejoins_on_a_new_session_and_loses_nothing(tmp_path):
+    out = tmp_path / "up"
+    proc = subprocess.Popen(CLI + ["up", "--scenario", "paper-square", "--seed", str(SEED), "--steps", str(STEPS),
+                                   "--pace", "lockstep", "--out", str(out), "--no-plots", "--no-progress",
+                                   "--timeout", "120"],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    pids: list[int] = []
+    try:
+        run = poll(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 20, "run.json")
+        pids = list(run["pids"].values())
+        opts = ZenohOptions(mode="client", connect=(run["endpoints"]["r1"],), multicast_scouting=False)
+
+        def r2_step():
+            got = query(session, keys.status(run["swarm"], "r2"), Status, timeout=0.5)
+            return got[0].step if got and got[0].step >= HUP_AT else None
+
+        def try_open():
+            try:
+                return stack.enter_context(open_session(opts))
+            except TransportError:
+                return None
+        with contextlib.ExitStack() as stack:
+            session = poll(try_open, 20, "a session on r1", 0.1)
+            at = poll(r2_step, 60, f"r2 at step {HUP_AT}", 0.01)
+            os.kill(run["pids"]["r2"], signal.SIGUSR1)
+        _, err = proc.communicate(timeout=150)
+    finally:
+        _kill_tree(proc, pids)
+    assert proc.returncode == 0, err
+    log = (out / "logs" / "r2.log").read_text()
+    m = re.search(r"rejoining with a new Zenoh session at step (\d+) \(SIGUSR1; rejoin 1\)", log)
+    assert m, log[-2000:]
+    left = int(m[1])
+    m = re.search(r"resumed at step (\d+), caught up (\d+) steps in ([\d.]+) s", log)
+    assert m and int(m[1]) == left, log[-2000:]
+    print(f"\nr2 got SIGUSR1 at step >= {at}, left its session at step {left}, caught up {m[2]} steps in {m[3]} s")
+    assert at <= left < STEPS
+    res = simulate(load_scenario("paper-square", STEPS), SEED, ["mp", "tmp"])
+    got = np.load(out / "maps.npz")
+    for rid, lm in res.final_local.items():
+        assert np.array_equal(got[f"local_{rid}_ids"], lm.ids)
+        assert np.array_equal(got[f"local_{rid}_xy"], lm.xy)  # bit for bit
+    status = json.loads((out / "status.json").read_text())
+    assert status["r2"]["extra"]["rejoins"] == 1 and status["r2"]["step"] == STEPS
+    assert status["r1"]["extra"]["rejoins"] == 0
+    assert "Traceback" not in log and "Traceback" not in (out / "logs" / "r1.log").read_text()
