@@ -59,10 +59,10 @@ def test_a_stalled_node_asks_to_rejoin_and_leaves_its_state():
     clock = _Clock()
     node.stall = StallWatch(2.0, clock)
     node.gap_pending = True
-    node._check_stall()
+    node._check_stall(clock.t)
     assert node.rejoin_reason is None and not node.stop.is_set()
     clock.t += 3
-    node._check_stall()
+    node._check_stall(clock.t)
     assert node.rejoin_reason.startswith("stalled: no frame applied for 3 s") and node.stop.is_set()
 
     class _Done:
@@ -78,6 +78,63 @@ def test_a_stalled_node_asks_to_rejoin_and_leaves_its_state():
     assert again.rejoins == 1 and again.catchup["resumed_from"] == 0
     assert again.counters.snapshot()["rejected"]["malformed"] == 1  # counts go on across sessions
     assert again.archive_queries == 7 and again.checkpoint_step is None  # no checkpoint file was written
+
+
+def _lost_world_node(session, stall_s: float = 15.0):
+    from swarm.node.robot import RobotNode
+
+    cfg = RobotConfig("r1", 0, load_scenario("paper-square", 120), 5, "tw", ("mp",), 40, 40, False, stall_s=stall_s)
+    node = RobotNode(session, cfg)
+    node.world_seen, node.world_alive, node.world_lost_at = True, False, 1000.0
+    return node
+
+
+def test_a_world_token_found_by_query_while_ours_is_lost_means_rejoin():
+    """Unit, fake session: the probe is asked once per stall_s while the world is lost."""
+    asked = []
+
+    class _Reply:
+        def __init__(self, ok):
+            self.ok = ok
+
+    class _Liveliness:
+        def get(self, key, *, timeout, handler):
+            asked.append(key)
+            handler(_Reply(ok=None))  # an error reply (e.g. a timeout) proves nothing
+            handler(_Reply(ok=object()))
+
+    class _Session:
+        def liveliness(self):
+            return _Liveliness()
+
+    node = _lost_world_node(_Session())
+    node._check_stall(1010.0)
+    assert asked == []  # lost for 10 s < stall_s
+    node._check_stall(1016.0)
+    node._check_stall(1020.0)
+    assert asked == ["cslam/tw/alive/world"]  # once per stall_s
+    node._handle(node.control_q.get_nowait())
+    assert node.rejoin_reason is None  # the error reply
+    node._handle(node.control_q.get_nowait())
+    assert node.rejoin_reason.startswith("the world's token answers") and node.stop.is_set()
+
+
+def test_the_world_probe_over_zenoh(tmp_path):
+    """Real sessions on loopback: a world token the node thinks lost is found by the probe."""
+    from protocol.transport import ZenohOptions, free_tcp_port, loopback_endpoint, open_session
+
+    ep = loopback_endpoint(free_tcp_port())
+    with open_session(ZenohOptions(listen=(ep,), multicast_scouting=False)) as world, \
+            open_session(ZenohOptions(connect=(ep,), multicast_scouting=False)) as robot:
+        token = world.liveliness().declare_token(keys.world_alive("tw"))
+        poll(lambda: list(robot.info.peers_zid()), 10, "the link to the world session")
+        node = _lost_world_node(robot, stall_s=1.0)
+        node._check_stall(1002.0)
+        kind, reply, _ = node.control_q.get(timeout=5)
+        assert kind == "world_probe"
+        node._handle((kind, reply, ""))
+        assert node.rejoin_reason is not None and reply.ok is not None
+        token.undeclare()
 
 
 @pytest.mark.slow

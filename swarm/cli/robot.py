@@ -17,7 +17,8 @@ Failure handling (see also ``swarm.node.robot``):
   ``extra.world_alive`` false) and goes on when a world comes back (``cslam world --resume``).
   It gives up with exit code 1 after ``--world-timeout`` seconds without a world.
 - **Rejoin.** Stuck for ``--stall-timeout`` seconds behind missing frames that the archive
-  does not send (frames after them keep arriving), or on SIGUSR1, the robot closes its Zenoh
+  does not send (frames after them keep arriving), with the world lost that long while a
+  liveliness query still finds its token, or on SIGUSR1, the robot closes its Zenoh
   session and opens a new one, keeping its state in memory; it then catches up from the
   archive as after ``--resume`` (``swarm.node.rejoin``; status ``extra.rejoins``).
 - **Faults.** ``--fault offset:DX,DY`` or ``noise:SIGMA`` (optionally ``@FROM_STEP``) corrupts

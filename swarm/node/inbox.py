@@ -35,6 +35,8 @@ class Inbox:
             self._take_graph(a, b)
         elif kind == "world":
             self._world(a == zenoh.SampleKind.PUT)
+        elif kind == "world_probe":
+            self._world_probe_reply(a)
         else:
             try:
                 self._reply(kind, a)

@@ -13,8 +13,10 @@ the node snapshots its state in memory exactly as a checkpoint
 snapshot, which fetches the frames after it from the world's archive, as ``--resume``
 does; the local map stays the uninterrupted run's bit for bit.
 
-When: on SIGUSR1, and when the :class:`StallWatch` fires: frames after a gap are buffered
-(the world is ahead) yet no frame was applied for ``stall_s`` seconds.
+When: on SIGUSR1; when the :class:`StallWatch` fires (frames after a gap are buffered,
+the world is ahead, yet no frame was applied for ``stall_s`` seconds); and when the world
+has been lost for ``stall_s`` but a liveliness query still finds its token (our
+subscriber missed its return), asked once every ``stall_s`` while it is lost.
 """
 from __future__ import annotations
 
@@ -23,7 +25,10 @@ import threading
 import time
 from typing import Callable
 
+from protocol import keys
 from swarm.node import checkpoint
+
+WORLD_PROBE_TIMEOUT_S = 1.0
 
 
 class StallWatch:
@@ -56,11 +61,30 @@ class Rejoining:
     rejoin_state: dict | None = None  # left by run() after a rejoin: the next node restores it
     rejoins = 0  # new sessions this process has opened (status extra)
 
-    def _check_stall(self) -> None:
-        """Rejoin once the stall watch fires (main thread)."""
-        if self.rejoin_reason is None and self.stall.stalled(self.gap_pending):
+    _world_probed_at = float("-inf")
+
+    def _check_stall(self, now: float) -> None:
+        """Rejoin once the stall watch fires; probe a long-lost world (main thread, ``now`` [s])."""
+        if self.rejoin_reason is not None:
+            return
+        if self.stall.stalled(self.gap_pending):
             self.request_rejoin(f"stalled: no frame applied for {self.stall.idle_s():.0f} s "
                                 f"at step {self.recorder.step}, a gap pending")
+        elif self._world_probe_due(now):
+            self._world_probed_at = now
+            q = self.control_q
+            self.session.liveliness().get(keys.world_alive(self.cfg.swarm), timeout=WORLD_PROBE_TIMEOUT_S,
+                                          handler=lambda reply: q.put(("world_probe", reply, "")))
+
+    def _world_probe_due(self, now: float) -> bool:
+        s = self.stall.stall_s
+        return (s > 0 and self.world_seen and not self.world_alive and not self.is_done()
+                and now - self.world_lost_at > s and now - self._world_probed_at > s)
+
+    def _world_probe_reply(self, reply) -> None:
+        """A reply to the probe: a world token found while ours says lost means broken routes."""
+        if reply.ok is not None and not self.world_alive and self.rejoin_reason is None:
+            self.request_rejoin("the world's token answers a query but its subscriber lost it")
 
     def request_rejoin(self, reason: str) -> None:
         """Stop this node so that a new one on a new session goes on from its state (any thread)."""

@@ -21,7 +21,8 @@ Failure policies (docs in ``swarm.cli.robot``):
   links us (else counted in ``rejected.out_of_range``);
 - a bug in the filter thread: its traceback is logged and the node stops with exit code 1
   (with a state dir, ``--resume`` goes on from the last checkpoint) rather than hang;
-- stuck behind a gap the archive does not fill for ``stall_s``, or SIGUSR1: the node stops
+- stuck behind a gap the archive does not fill for ``stall_s``, the world lost that long
+  but its token still found by a liveliness query, or SIGUSR1: the node stops
   and leaves ``rejoin_state``, and a new node on a new session goes on from it
   (``swarm.node.rejoin``).
 """
@@ -139,7 +140,7 @@ class RobotNode(FrameLoop, Inbox, Rejoining):
                     self._handle(self.control_q.get(timeout=0.2))
                 except queue.Empty:
                     pass
-                self._check_stall()
+                self._check_stall(time.monotonic())
                 if self.world_seen and not self.world_alive:
                     if self.is_done():
                         break
