@@ -44,6 +44,7 @@ class StallWatch:
         self.last_progress = clock()
 
     def progress(self) -> None:
+        """A frame was applied now (filter thread)."""
         self.last_progress = self.clock()
 
     def idle_s(self) -> float:
@@ -51,6 +52,7 @@ class StallWatch:
         return self.clock() - self.last_progress
 
     def stalled(self, gap_pending: bool) -> bool:
+        """True once ``stall_s`` [s] passed without a frame applied while ``gap_pending``."""
         return self.stall_s > 0 and gap_pending and self.idle_s() > self.stall_s
 
 
