@@ -15,7 +15,7 @@ Run from the repo root: ``python bench/swarm_service.py [--only a,b,c,d,e] [--qu
 (b) bytes per MapSummary per landmark: real summaries from the core
     (``FastSLAM2.summary`` after running the paper-square frames in process,
     N=100 particles) encoded with ``protocol.codec.encode``; the fixed overhead
-    (an L=0 summary) is reported separately.
+    (an L=0 summary) is reported separately (``bench/wire_size.py``).
 (c) world steps per second in lockstep with 2 (paper-square) and 8 (swarm-8) robots,
     ``cslam up --pace lockstep --steps 400``: steps / the world's own publishing time
     ("published N of N steps in X s" in logs/world.log), and up's wall time.
@@ -33,7 +33,6 @@ maps/fused maps/status seen through EP (used inside namespaces by the partition 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import queue
 import subprocess
@@ -50,52 +49,7 @@ if _ROOT not in sys.path:
 
 from bench.harness import CLI, REPO, cold_status, world_publish_time  # noqa: E402
 from bench.harness_zenoh import Swarm, monitor  # noqa: E402
-
-
-# ---------------------------------------------------------------- (b) bytes per landmark
-
-
-def bytes_per_landmark(particles: int = 100, steps: int = 1500) -> dict:
-    """Encode real MapSummaries of the core's filter (paper-square r1) at several steps."""
-    import dataclasses
-
-    from protocol.codec import encode
-    from protocol.messages import MapSummary
-    from sim.builtins import resolve
-    from sim.world import World, filter_rng
-    from swarm.filter import FastSLAM2
-
-    sc = resolve("paper-square")
-    sc = dataclasses.replace(sc, steps=steps)
-    if getattr(sc.params, "particles", particles) != particles:
-        with contextlib.suppress(Exception):
-            sc = dataclasses.replace(sc, params=sc.params.replace(particles=particles).validate())
-    world = World(sc, 1)
-    spec = sc.robots[0]
-    filt = FastSLAM2(sc.params, spec.start, filter_rng(1, 0), capacity=len(sc.landmarks))
-    rows = []
-    while not world.done():
-        frames = world.advance()
-        filt.step(frames[spec.id])
-        k = world.step
-        if k % 100 == 0:
-            m = filt.summary(spec.id)
-            msg = MapSummary(robot=spec.id, step=k, seq=k, t=k * sc.params.dt,
-                             pose=np.asarray(filt.pose_estimate(), np.float64),
-                             weights=np.asarray(m.weights, np.float64), ids=np.asarray(m.ids, np.int64),
-                             first_seen=np.asarray(m.first_seen, np.int64),
-                             positions=np.ascontiguousarray(m.positions, np.float32),
-                             covariances=np.ascontiguousarray(m.covariances, np.float32))
-            rows.append((len(m.ids), len(encode(msg)), len(m.weights)))
-    n = rows[-1][2]
-    empty = MapSummary(robot=spec.id, step=1, seq=1, t=0.0, pose=np.zeros(3), weights=np.full(n, 1.0 / n),
-                       ids=np.zeros(0, np.int64), first_seen=np.zeros(0, np.int64),
-                       positions=np.zeros((0, n, 2), np.float32), covariances=np.zeros((0, 2, 2), np.float32))
-    base = len(encode(empty))
-    per = [(b - base) / L for L, b, _ in rows if L > 0]
-    return {"particles": n, "overhead_bytes": base, "samples": rows,
-            "bytes_per_landmark": float(np.median(per)) if per else None,
-            "theory": n * 2 * 4 + 4 * 4 + 8 + 8}
+from bench.wire_size import bytes_per_landmark  # noqa: E402
 
 
 # ---------------------------------------------------------------- (a) latency
