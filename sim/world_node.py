@@ -3,7 +3,8 @@
 Frames go out on a reliable, blocking publisher per robot (never dropped, in order) and
 are kept in memory for the frame-archive queryable. Pace: ``factor`` times realtime, or
 lockstep (``factor`` None: step k+1 only after every live robot's StepDone(k)). Zenoh
-callbacks only enqueue; the main loop steps and the service thread answers queries.
+callbacks only enqueue; the main loop steps and the service thread answers queries
+(``sim.world_queries``).
 
 A robot whose liveliness token goes (killed, or frozen past the lease) is no longer
 waited for in lockstep; when it comes back the world waits for its acks again, while it
@@ -18,7 +19,6 @@ steps they miss from the archive.
 """
 from __future__ import annotations
 
-import os
 import queue
 import sys
 import threading
@@ -32,10 +32,11 @@ from protocol import keys
 from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
-from protocol.messages import CommGraph, GroundTruth, SensorFrame, Status, StepDone
-from protocol.results import TruthLog, truth_log
+from protocol.messages import CommGraph, SensorFrame, Status, StepDone
+from protocol.results import truth_log
 from sim.scenario import Scenario
 from sim.world import World
+from sim.world_queries import WorldQueries
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class WorldConfig:
     source: object | None = None  # stepping source instead of ``World`` (``swarm.node.dataset.DatasetWorld``)
 
 
-class WorldNode:
+class WorldNode(WorldQueries):
     """The world on an open ``session``; ``run()`` returns the exit code."""
 
     def __init__(self, session: zenoh.Session, cfg: WorldConfig) -> None:
@@ -221,42 +222,6 @@ class WorldNode:
             return
         if msg.robot in self.acked:
             self.acked[msg.robot] = max(self.acked[msg.robot], msg.step)
-
-    def _serve(self) -> None:
-        while not self.stop.is_set():
-            try:
-                kind, robot, query = self.queries.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            with query:
-                try:
-                    for key, payload in self._answer(kind, robot, query):
-                        query.reply(key, payload)
-                except ProtocolError as exc:
-                    self._log(f"bad {kind} query {str(query.selector)[:80]}: {exc}")
-            del query
-
-    def _answer(self, kind: str, robot: str | None, query) -> list[tuple[str, bytes]]:
-        sw, k = self.cfg.swarm, self.world.step
-        if kind == "archive":
-            lo, hi = keys.parse_archive_parameters(str(query.parameters))
-            frames = self.archive[robot][max(lo, 1) - 1:hi]
-            return [(keys.frame_archive(sw, robot), f) for f in frames]
-        if kind == "truth":
-            msg = GroundTruth(step=k, landmarks=np.asarray(self.world.landmarks, np.float64),
-                              robots=self.ids, poses=self.traj[:, k].copy())
-        elif kind == "log":
-            msg = TruthLog(step=k, done=self.done, robots=self.ids, traj=self.traj[:, :k + 1].copy(),
-                           landmarks=np.asarray(self.world.landmarks, np.float64))
-            return [(truth_log(sw), encode(msg))]
-        else:
-            wall = time.monotonic() - self.t_start if self.t_start else 0.0
-            msg = Status(role="world", id="world", pid=os.getpid(), step=k, peers_alive=sorted(self.alive),
-                         rejected=dict(self.admission.rejected),
-                         extra={"steps": self.cfg.scenario.steps, "done": self.done, "wall_s": round(wall, 3),
-                                "resumed_from": self.resumed_from,
-                                "pace": "lockstep" if self.cfg.factor is None else self.cfg.factor})
-        return [(keys.truth(sw) if kind == "truth" else keys.world_status(sw), encode(msg))]
 
     def _log(self, text: str) -> None:
         print(f"cslam world: {text}", file=sys.stderr, flush=True)
