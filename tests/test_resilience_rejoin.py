@@ -5,7 +5,6 @@ uninterrupted run's bit for bit. Plus the stall watch that triggers a rejoin by 
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -17,14 +16,11 @@ import pytest
 
 from protocol import keys
 from protocol.errors import ProtocolError
-from protocol.messages import Status
-from protocol.transport import TransportError, ZenohOptions, open_session
-from swarm.node.collect import query
 from swarm.node.config import RobotConfig, load_scenario
 from swarm.node.rejoin import StallWatch
 from swarm.runner import simulate
 from test_resilience_restart import _kill_tree
-from test_resilience_support import CLI, poll
+from test_resilience_support import CLI, poll, status_of, up_client
 
 STEPS, SEED, HUP_AT = 800, 3, 300
 
@@ -148,19 +144,11 @@ def test_sigusr1_rejoins_on_a_new_session_and_loses_nothing(tmp_path):
     try:
         run = poll(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 20, "run.json")
         pids = list(run["pids"].values())
-        opts = ZenohOptions(mode="client", connect=(run["endpoints"]["r1"],), multicast_scouting=False)
-
         def r2_step():
-            got = query(session, keys.status(run["swarm"], "r2"), Status, timeout=0.5)
-            return got[0].step if got and got[0].step >= HUP_AT else None
+            got = status_of(session, run, "r2")
+            return got.step if got and got.step >= HUP_AT else None
 
-        def try_open():
-            try:
-                return stack.enter_context(open_session(opts))
-            except TransportError:
-                return None
-        with contextlib.ExitStack() as stack:
-            session = poll(try_open, 20, "a session on r1", 0.1)
+        with up_client(run) as session:
             at = poll(r2_step, 60, f"r2 at step {HUP_AT}", 0.01)
             os.kill(run["pids"]["r2"], signal.SIGUSR1)
         _, err = proc.communicate(timeout=150)

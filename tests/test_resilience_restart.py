@@ -5,24 +5,18 @@ run's (``cslam simulate``, itself equal to ``up`` bit for bit) bit for bit.
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
 import signal
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from protocol import keys
-from protocol.messages import Status
-from protocol.transport import TransportError, ZenohOptions, open_session
-from swarm.node.collect import query
 from swarm.node.config import load_scenario
 from swarm.runner import simulate
-from test_resilience_support import CLI, poll
+from test_resilience_support import CLI, poll, status_of, up_client
 
 STEPS, SEED, KILL_AT = 800, 3, 400
 
@@ -48,20 +42,13 @@ def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
     try:
         run = poll(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 20, "run.json")
         pids = list(run["pids"].values())
-        opts = ZenohOptions(mode="client", connect=(run["endpoints"]["r1"],), multicast_scouting=False)
-
         def r2_checkpoint():
             """r2's last written checkpoint once it is >= KILL_AT (its status step may run ahead)."""
-            got = query(session, keys.status(run["swarm"], "r2"), Status, timeout=0.5)
-            ck = got[0].extra.get("checkpoint_step") if got else None
+            got = status_of(session, run, "r2")
+            ck = got.extra.get("checkpoint_step") if got else None
             return ck if ck is not None and ck >= KILL_AT else None
-        def try_open():
-            try:
-                return stack.enter_context(open_session(opts))
-            except TransportError:
-                return None
-        with contextlib.ExitStack() as stack:
-            session = poll(try_open, 20, "a session on r1", 0.1)
+
+        with up_client(run) as session:
             at = poll(r2_checkpoint, 60, f"r2's checkpoint of step {KILL_AT}", 0.01)
             os.killpg(run["pids"]["r2"], signal.SIGKILL)
         _, err = proc.communicate(timeout=150)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from protocol import keys
 from protocol.messages import Status
-from protocol.transport import ZenohOptions, free_tcp_port, loopback_endpoint, open_session
+from protocol.transport import TransportError, ZenohOptions, free_tcp_port, loopback_endpoint, open_session
 from sim import designs
 from swarm.node.collect import query
 
@@ -34,6 +34,25 @@ def poll(fn, timeout: float, what: str, interval: float = 0.05):
             return got
         assert time.monotonic() < deadline, f"timed out after {timeout:g} s waiting for {what}"
         time.sleep(interval)
+
+
+@contextlib.contextmanager
+def up_client(run: dict, via: str = "r1", timeout: float = 20.0):
+    """A client session on robot ``via`` of a ``cslam up`` run (its run.json), opened once it answers."""
+    opts = ZenohOptions(mode="client", connect=(run["endpoints"][via],), multicast_scouting=False)
+    with contextlib.ExitStack() as stack:
+        def try_open():
+            try:
+                return stack.enter_context(open_session(opts))
+            except TransportError:
+                return None
+        yield poll(try_open, timeout, f"a session on {via}", 0.1)
+
+
+def status_of(session, run: dict, robot: str) -> Status | None:
+    """``robot``'s Status through ``session`` (None if it does not answer within 0.5 s)."""
+    got = query(session, keys.status(run["swarm"], robot), Status, timeout=0.5)
+    return got[0] if got else None
 
 
 def trio(path: Path, steps: int, faults: list | None = None, arcs=(0.0, 8.0, 16.0)) -> Path:
