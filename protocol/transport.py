@@ -108,7 +108,7 @@ def options_from_args(ns: argparse.Namespace) -> ZenohOptions:
         connect=tuple(ns.connect or ()),
         listen=tuple(ns.listen or ()),
         multicast_scouting=not ns.no_multicast_scouting,
-        gossip=not getattr(ns, "no_gossip_scouting", False),
+        gossip=not ns.no_gossip_scouting,
         multicast_interface=ns.multicast_interface,
         multicast_address=ns.multicast_address,
         lease_ms=ns.lease_ms,

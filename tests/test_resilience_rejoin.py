@@ -9,9 +9,7 @@ import json
 import os
 import re
 import signal
-import subprocess
 
-import numpy as np
 import pytest
 
 from protocol import keys
@@ -19,8 +17,7 @@ from protocol.errors import ProtocolError
 from swarm.node.config import RobotConfig, load_scenario
 from swarm.node.rejoin import StallWatch
 from swarm.runner import simulate
-from test_resilience_restart import _kill_tree
-from test_resilience_support import CLI, poll, status_of, up_client
+from test_resilience_support import assert_local_maps_equal, poll, status_of, up_client, up_lockstep
 
 STEPS, SEED, HUP_AT = 800, 3, 300
 
@@ -136,14 +133,7 @@ def test_the_world_probe_over_zenoh(tmp_path):
 @pytest.mark.slow
 def test_sigusr1_rejoins_on_a_new_session_and_loses_nothing(tmp_path):
     out = tmp_path / "up"
-    proc = subprocess.Popen(CLI + ["up", "--scenario", "paper-square", "--seed", str(SEED), "--steps", str(STEPS),
-                                   "--pace", "lockstep", "--out", str(out), "--no-plots", "--no-progress",
-                                   "--timeout", "120"],
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
-    pids: list[int] = []
-    try:
-        run = poll(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 20, "run.json")
-        pids = list(run["pids"].values())
+    with up_lockstep(out, STEPS, SEED) as (proc, run):
         def r2_step():
             got = status_of(session, run, "r2")
             return got.step if got and got.step >= HUP_AT else None
@@ -152,8 +142,6 @@ def test_sigusr1_rejoins_on_a_new_session_and_loses_nothing(tmp_path):
             at = poll(r2_step, 60, f"r2 at step {HUP_AT}", 0.01)
             os.kill(run["pids"]["r2"], signal.SIGUSR1)
         _, err = proc.communicate(timeout=150)
-    finally:
-        _kill_tree(proc, pids)
     assert proc.returncode == 0, err
     log = (out / "logs" / "r2.log").read_text()
     m = re.search(r"rejoining with a new Zenoh session at step (\d+) \(SIGUSR1; rejoin 1\)", log)
@@ -164,10 +152,7 @@ def test_sigusr1_rejoins_on_a_new_session_and_loses_nothing(tmp_path):
     print(f"\nr2 got SIGUSR1 at step >= {at}, left its session at step {left}, caught up {m[2]} steps in {m[3]} s")
     assert at <= left < STEPS
     res = simulate(load_scenario("paper-square", STEPS), SEED, ["mp", "tmp"])
-    got = np.load(out / "maps.npz")
-    for rid, lm in res.final_local.items():
-        assert np.array_equal(got[f"local_{rid}_ids"], lm.ids)
-        assert np.array_equal(got[f"local_{rid}_xy"], lm.xy)  # bit for bit
+    assert_local_maps_equal(out, res.final_local)  # bit for bit
     status = json.loads((out / "status.json").read_text())
     assert status["r2"]["extra"]["rejoins"] == 1 and status["r2"]["step"] == STEPS
     assert status["r1"]["extra"]["rejoins"] == 0

@@ -9,39 +9,21 @@ import json
 import os
 import re
 import signal
-import subprocess
 
 import numpy as np
 import pytest
 
 from swarm.node.config import load_scenario
 from swarm.runner import simulate
-from test_resilience_support import CLI, poll, status_of, up_client
+from test_resilience_support import assert_local_maps_equal, poll, status_of, up_client, up_lockstep
 
 STEPS, SEED, KILL_AT = 800, 3, 400
-
-
-def _kill_tree(proc: subprocess.Popen, pids: list[int]) -> None:
-    for pid in [proc.pid, *pids]:
-        for sig in (signal.SIGCONT, signal.SIGKILL):
-            try:
-                os.killpg(pid, sig)
-            except (ProcessLookupError, PermissionError):
-                pass
-    proc.wait(timeout=10)
 
 
 @pytest.mark.slow
 def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
     out = tmp_path / "up"
-    proc = subprocess.Popen(CLI + ["up", "--scenario", "paper-square", "--seed", str(SEED), "--steps", str(STEPS),
-                                   "--pace", "lockstep", "--out", str(out), "--no-plots", "--no-progress",
-                                   "--timeout", "120", "--respawn", "1", "--checkpoint-every", "100"],
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
-    pids: list[int] = []
-    try:
-        run = poll(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 20, "run.json")
-        pids = list(run["pids"].values())
+    with up_lockstep(out, STEPS, SEED, "--respawn", "1", "--checkpoint-every", "100") as (proc, run):
         def r2_checkpoint():
             """r2's last written checkpoint once it is >= KILL_AT (its status step may run ahead)."""
             got = status_of(session, run, "r2")
@@ -52,8 +34,6 @@ def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
             at = poll(r2_checkpoint, 60, f"r2's checkpoint of step {KILL_AT}", 0.01)
             os.killpg(run["pids"]["r2"], signal.SIGKILL)
         _, err = proc.communicate(timeout=150)
-    finally:
-        _kill_tree(proc, pids)
     assert proc.returncode == 0, err
     assert "r2 exited with code -9; restarting it from its checkpoint" in err
     log = (out / "logs" / "r2.log").read_text()
@@ -64,10 +44,7 @@ def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
     # the catch-up from the archive ends where live frames begin (the world may still be running)
     assert resumed % 100 == 0 and resumed >= at and 0 < caught <= STEPS - resumed
     res = simulate(load_scenario("paper-square", STEPS), SEED, ["mp", "tmp"])
-    got = np.load(out / "maps.npz")
-    for rid, lm in res.final_local.items():
-        assert np.array_equal(got[f"local_{rid}_ids"], lm.ids)
-        assert np.array_equal(got[f"local_{rid}_xy"], lm.xy)  # bit for bit
+    assert_local_maps_equal(out, res.final_local)  # bit for bit
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["steps"] == STEPS and metrics["curve"]["step"] == res.record_steps
     status = json.loads((out / "status.json").read_text())

@@ -37,6 +37,42 @@ def poll(fn, timeout: float, what: str, interval: float = 0.05):
 
 
 @contextlib.contextmanager
+def up_lockstep(out: Path, steps: int, seed: int, *extra: str):
+    """``cslam up`` of paper-square in lockstep writing to ``out``; yields (proc, run.json).
+
+    stderr is piped (``proc.communicate`` reads it); on exit up, its children and their
+    process groups are SIGCONTed and SIGKILLed.
+    """
+    proc = subprocess.Popen(CLI + ["up", "--scenario", "paper-square", "--seed", str(seed), "--steps", str(steps),
+                                   "--pace", "lockstep", "--out", str(out), "--no-plots", "--no-progress",
+                                   "--timeout", "120", *extra],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    pids: list[int] = []
+    try:
+        run = poll(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 20, "run.json")
+        pids = list(run["pids"].values())
+        yield proc, run
+    finally:
+        for pid in [proc.pid, *pids]:
+            for sig in (signal.SIGCONT, signal.SIGKILL):
+                try:
+                    os.killpg(pid, sig)
+                except (ProcessLookupError, PermissionError):
+                    pass
+        proc.wait(timeout=10)
+
+
+def assert_local_maps_equal(out: Path, final_local: dict) -> None:
+    """The local maps up wrote (out/maps.npz) equal ``final_local`` (robot -> LocalMap) bit for bit."""
+    import numpy as np
+
+    got = np.load(out / "maps.npz")
+    for rid, lm in final_local.items():
+        assert np.array_equal(got[f"local_{rid}_ids"], lm.ids)
+        assert np.array_equal(got[f"local_{rid}_xy"], lm.xy)
+
+
+@contextlib.contextmanager
 def up_client(run: dict, via: str = "r1", timeout: float = 20.0):
     """A client session on robot ``via`` of a ``cslam up`` run (its run.json), opened once it answers."""
     opts = ZenohOptions(mode="client", connect=(run["endpoints"][via],), multicast_scouting=False)

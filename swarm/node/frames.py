@@ -55,7 +55,8 @@ class FrameLoop:
             gap = self.sequencer.gap()
             if gap is not None:
                 self._fetch(*gap)
-            self.gap_pending = self.sequencer.gap() is not None  # read by the stall watch
+                gap = self.sequencer.gap()
+            self.gap_pending = gap is not None  # read by the stall watch
         self._drain()
 
     def _drain(self) -> None:
