@@ -9,7 +9,9 @@ the world. In turn:
 2. log flood: 10,000 malformed messages on ``map/<last robot>``; log lines per robot;
 3. archive flood: 1,500 archive queries over steps 0..99,999 and 500 with an absurd
    ``to_step``, sent at once, while the world's status is timed every 0.1 s;
-4. big payloads: 1, 16 and 64 MB on ``map/r1``; RSS of each robot before, peak, 10 s after.
+4. big payloads: 1, 16 and 64 MB on ``map/r1``; RSS of each robot before, peak, 10 s after;
+5. tokens: ``alive/robot/r9`` (not a robot of the run) held 5 s, then withdrawn: r9 in any
+   ``peers_alive``, a cold ``cslam status`` (time, rc, ``unverified``), what is left of r9.
 
 Run: ``python bench/attack.py [--robots 3] [--json]`` (about a minute).
 """
@@ -195,8 +197,28 @@ def big_payloads(sw: HZ.Swarm, c: HZ.Client, rogue: Rogue, sizes=(1, 16, 64), af
                 "rejections_counted": counted[r]} for r in sw.robots}
 
 
+def tokens(sw: HZ.Swarm, c: HZ.Client, rogue: Rogue, hold_s: float = 5.0) -> dict:
+    """A token ``alive/robot/r9`` (not a robot of the run) for ``hold_s``: is r9 ever in a robot's
+    ``peers_alive``, how long a cold ``cslam status`` takes and what it says, and what is left
+    once the token is withdrawn."""
+    token = rogue.session.liveliness().declare_token(keys.alive(sw.swarm, "r9"))
+    listed, t_end = 0, time.monotonic() + hold_s
+    while time.monotonic() < t_end:
+        listed += sum("r9" in st.peers_alive for st in robots_status(c).values())
+        time.sleep(0.2)
+    doc, wall, rc = H.cold_status(sw.world_ep, sw.swarm, timeout=3.0)
+    token.undeclare()
+    time.sleep(2.0)
+    after = robots_status(c)
+    return {"peers_alive_listing_r9": listed, "status_rc": rc, "status_s": round(wall, 2),
+            "status_unverified": None if doc is None else doc.get("unverified"),
+            "status_complete": None if doc is None else doc.get("complete"),
+            "r9_left_after_withdrawal": sorted(r for r, st in after.items()
+                                               if "r9" in str(st.extra.get("lost", "")) + str(st.peer_map_age_s))}
+
+
 def run(args: argparse.Namespace, tmp: Path) -> dict:
-    """Start the swarm, run the four attacks, return the figures."""
+    """Start the swarm, run the five attacks, return the figures."""
     robots = [f"r{i + 1}" for i in range(args.robots)]
     sc = H.scenario_file(tmp / "scenario.json", args.scenario, robots=args.robots, steps=args.steps)
     sw = HZ.Swarm(tmp / "logs", str(sc), robots, seed=args.seed, pace="lockstep", linger=1)
@@ -207,7 +229,8 @@ def run(args: argparse.Namespace, tmp: Path) -> dict:
             sw.wait_running(c, 50, timeout=60)
             rogue = Rogue(sw.world_ep)
             out = {"forged_seq": forged_seq(sw, c, rogue), "log_flood": log_flood(sw, c, rogue),
-                   "archive_flood": archive_flood(sw, c, rogue), "big_payloads": big_payloads(sw, c, rogue)}
+                   "archive_flood": archive_flood(sw, c, rogue), "big_payloads": big_payloads(sw, c, rogue),
+                   "tokens": tokens(sw, c, rogue)}
             sw.check_alive()
             world = c.statuses()[0]
             out["world_step_at_end"] = None if world is None else world.step  # None: no answer in 1 s

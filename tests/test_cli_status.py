@@ -141,7 +141,7 @@ def test_json_lists_every_robot_and_the_world(swarm3):
                          "--no-multicast-scouting", "--timeout", "4")
     assert proc.returncode == 0, proc.stderr[-2000:]
     doc = json.loads(proc.stdout)  # the whole stdout is exactly one JSON object
-    assert set(doc) == {"world", "robots", "complete", "missing"}
+    assert set(doc) == {"world", "robots", "complete", "missing", "unverified"}
     assert doc["complete"] is True and doc["missing"] == []
     assert doc["world"]["id"] == "world" and doc["world"]["step"] == 120
     ids = [r["id"] for r in doc["robots"]]
@@ -208,7 +208,7 @@ def test_other_swarm_sees_nothing(swarm3):
     assert json.loads(proc.stdout) == NOTHING
 
 
-NOTHING = {"world": None, "robots": [], "complete": False, "missing": []}
+NOTHING = {"world": None, "robots": [], "complete": False, "missing": [], "unverified": []}
 
 
 def test_nothing_running_exits_1():

@@ -8,8 +8,9 @@ captured MapSummaries with old seq numbers. Asserted:
 
 - every node is alive until the end of the run, exits 0, and no log has "Traceback";
 - per robot, the sum of ``Status.rejected`` equals (and so is at least) the number of
-  bad messages sent to keys it listens on: every ``map/*`` key except its own (a robot
-  ignores its own map key before admission) plus its own ``frames`` key. Publishers are
+  bad messages sent to keys it listens on: the map keys of the run's other robots (a robot
+  subscribes to no other map key: neither its own nor ``map/r9``'s, which the rogue also
+  sprays, reach it) plus its own ``frames`` key. Publishers are
   RELIABLE + BLOCK, and before the spray every route is probed (one bad message per key
   per round, until each robot counts exactly one round: a probe sent before a route
   exists is lost), so every message reaches them; the expected count is the probes it
@@ -147,9 +148,9 @@ class Rogue:
 
     def expected(self, robot: str) -> int:
         """Bad messages sent to keys ``robot`` admits: other robots' map keys + its frames key."""
-        own_map, own_frames = keys.map_summary(self.swarm, robot), keys.frames(self.swarm, robot)
-        return sum(n for k, n in self.sent.items()
-                   if (k.startswith(f"cslam/{self.swarm}/map/") and k != own_map) or k == own_frames)
+        peer_maps = {keys.map_summary(self.swarm, r) for r in ROBOTS if r != robot}
+        own_frames = keys.frames(self.swarm, robot)
+        return sum(n for k, n in self.sent.items() if k in peer_maps or k == own_frames)
 
     def close(self) -> None:
         for p in self.pubs.values():
@@ -217,9 +218,9 @@ def _spray(sw: HZ.Swarm, c: HZ.Client, captured: dict[str, list[bytes]]) -> Rogu
         rogue.put(done_key, _repack(encode(StepDone(robot="r1", step=1)), v=7), counted=False)
     # a replayed SensorFrame of an applied step: dropped as a duplicate, counted in extra.old_frames
     rogue.put(frame_keys["r1"], encode(_frame("r1", 1)), counted=False)
-    # oversized payloads (over the 8 MiB limit), to every robot
+    # oversized payloads (over the decoder's 8 MiB limit, under Zenoh's 9 MiB), to r2 and r3
     for _ in range(2):
-        rogue.put(keys.map_summary(sw_name, "r9"), rng.bytes(8 * 1024 * 1024 + 100))
+        rogue.put(keys.map_summary(sw_name, "r1"), rng.bytes(8 * 1024 * 1024 + 100))
     return rogue
 
 

@@ -99,14 +99,16 @@ def test_robot_survives_malformed_messages(tmp_path):
                 assert time.monotonic() < deadline, "robot never stepped"
                 before = _robot_status(session, swarm, "r1")
                 time.sleep(0.1)
+            session.put(keys.map_summary(swarm, "r9"), b"\x93\x01\x02")  # not a robot of the run: not received
             session.put(keys.frames(swarm, "r1"), b"\xc1 not msgpack")
-            session.put(keys.map_summary(swarm, "r9"), b"\x93\x01\x02")
+            session.put(keys.frames(swarm, "r1"), b"\x93\x01\x02")
             while True:
                 st = _robot_status(session, swarm, "r1")
                 if st is not None and st.rejected.get("malformed", 0) >= 2 and st.step > before.step:
                     break
                 assert time.monotonic() < deadline + 10, f"no rejection counted: {st}"
                 time.sleep(0.1)
+            assert sum(st.rejected.values()) == 2, st.rejected  # the two frames; r1 has no subscriber for map/r9
             assert all(p.poll() is None for p in procs)
         finally:
             ctx.__exit__(None, None, None)

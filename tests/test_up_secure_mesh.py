@@ -6,7 +6,9 @@ saw each other (about 1 run in 7: both robots opened a gossip-found link to each
 the same moment, and with user/password on Zenoh rejected both duplicates and never tried
 again, eclipse-zenoh/zenoh#2577) is fixed in ``protocol.security.secure_config`` by the
 ``greater-zid`` autoconnect strategy; 10 secured ``cslam up --pace 1`` runs in a row must
-all mesh. They run 80 steps, not 1500: the mesh forms (or not) in the first second.
+all mesh. They run 200 steps (5 s), not 1500: the mesh forms (or not) in the first second, and
+at pace 1 a round does not wait for peers' maps, so on a loaded machine 80 steps (two rounds)
+sometimes ended before a robot had its peer's first map although the two had meshed.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ from swarm.report.summary import build_metrics, meetings
 from swarm.run.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-RUNS, STEPS = 10, 80
+RUNS, STEPS = 10, 200
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,9 @@ Which swarm, and how to reach it (docs/zenoh-notes.md):
 
 It then asks (``swarm.cli.status_collect``) for liveliness and every Status, until every
 node some source says is alive has answered or ``--timeout`` passed. A robot that did not
-answer is listed as ``silent`` (liveliness or a peer says it is alive) or ``lost`` (only
-remembered). Exit code 0 if every such node answered, 3 if some did not (the JSON's
+answer is listed as ``silent`` (liveliness or a peer says it is alive), ``lost`` (only
+remembered) or ``unverified`` (a token alone: not waited for, the JSON's ``unverified``).
+Exit code 0 if every such node answered, 3 if some did not (the JSON's
 ``missing``), 1 if nothing answered. ``--json`` prints exactly one JSON object on stdout
 (Zenoh's logging is kept on stderr by ``quiet_zenoh``). ``--watch`` keeps one session and
 redraws the table in place every ``--interval`` seconds until Ctrl-C (exit 0).

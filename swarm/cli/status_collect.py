@@ -5,7 +5,8 @@ world's liveliness tokens and for every Status queryable (``keys.status_all``). 
 it must hear from (``Collected.expected``) are the union of what any source says is
 there: the liveliness tokens, the robots an answering robot or the world lists in
 ``peers_alive``, and the world if its token is there or a robot says ``world_alive``. A
-node only remembered as lost (``extra.lost``, an old ``peer_map_age_s``) is not expected.
+node only remembered as lost (``extra.lost``, an old ``peer_map_age_s``) is not expected,
+nor is an *unverified* robot (``Collected.unverified``: a token alone, no valid summary seen).
 It stops as soon as every expected node has answered, or at the timeout. Whenever the
 queries end short of that (a fresh session can miss routes and tokens), it asks again:
 liveliness, and the Status keys of the nodes still missing (every key if none is known)
@@ -59,9 +60,24 @@ class Collected:
         """The world's token is there, or an answering robot says the world is alive."""
         return self.world_token or any(st.extra.get("world_alive") is True for st in self.robots.values())
 
+    def roster(self) -> set[str] | None:
+        """The run's robots as the world states them (``extra.robots``); None until it answers."""
+        names = self.world.extra.get("robots") if self.world is not None else None
+        return set(names.split(",")) - {""} if isinstance(names, str) else None
+
+    def unverified(self) -> list[str]:
+        """Robots only a liveliness token (or the world's token-based ``peers_alive``) vouches for,
+        that did not answer and that some answering node says are no peer yet: not in the world's
+        roster, or listed ``unverified`` by an answering robot and in no robot's ``peers_alive``."""
+        by_robots = {p for st in self.robots.values() for p in st.peers_alive}
+        said = {p for st in self.robots.values() for p in str(st.extra.get("unverified", "")).split(",") if p}
+        roster = self.roster()
+        candidates = (self.alive_tokens | set(self.listed_alive())) - set(self.robots) - by_robots
+        return sorted(r for r in candidates if (roster is not None and r not in roster) or r in said)
+
     def expected(self) -> set[str]:
-        """Every node some source says is alive: robot ids, plus ``world``."""
-        nodes = set(self.alive_tokens) | set(self.listed_alive())
+        """Every node some source says is alive, minus the unverified robots: robot ids, plus ``world``."""
+        nodes = (set(self.alive_tokens) | set(self.listed_alive())) - set(self.unverified())
         return nodes | ({WORLD} if self.world_expected() else set())
 
     def missing(self) -> list[str]:

@@ -3,10 +3,12 @@
 Robot rows carry the Status fields plus ``extra`` (``swarm.node.status.robot_status``) and a
 ``state``: ``answered``; ``silent`` (it did not answer, but its liveliness token is there or
 an answering node lists it in ``peers_alive``: ``listed_alive_by``); ``lost`` (only
-remembered by peers: ``remembered_by``). The document says whether the answer is
-``complete`` and which expected nodes are ``missing``. The table shows lost peers in red
-next to their map ages (untrusted peers marked suspect / excluded) and a state column with
-the checkpoint step, a resume and its catch-up, rejoins, and a lost world; ``render`` is what ``--watch`` redraws.
+remembered by peers: ``remembered_by``); ``unverified`` (a liveliness token alone: not a robot
+of the world's roster, or no valid summary of it seen by the robots that answered; not waited for).
+The document says whether the answer is ``complete`` and which expected nodes are ``missing``.
+The table shows lost peers in red next to their map ages (untrusted peers marked suspect /
+excluded) and a state column with the checkpoint step, a resume and its catch-up, rejoins,
+and a lost world; ``render`` is what ``--watch`` redraws.
 """
 from __future__ import annotations
 
@@ -35,19 +37,29 @@ def _silent_row(rid: str, token: bool, remembered_by: list[str], listed_alive_by
     }
 
 
+def _unverified_row(rid: str, token: bool, listed_alive_by: list[str]) -> dict:
+    """A robot only a liveliness token vouches for (no valid summary seen, no answer): ``unverified``."""
+    row = _silent_row(rid, token, [], listed_alive_by)
+    row["state"] = "unverified"
+    return row
+
+
 def report(out) -> dict:
     """The JSON document of a ``swarm.cli.status_collect.Collected``:
-    {"world": {...} | null, "robots": [...] by id, "complete": bool, "missing": [...]}."""
+    {"world": {...} | null, "robots": [...] by id, "complete": bool, "missing": [...],
+    "unverified": [...]}."""
     remembered: dict[str, list[str]] = {}
     for st in out.robots.values():
         for other in set(st.peers_alive) | set(st.peer_map_age_s):
             remembered.setdefault(other, []).append(st.id)
-    listed = out.listed_alive()
+    listed, unverified = out.listed_alive(), set(out.unverified())
     rows = []
     for rid in sorted(set(out.robots) | set(remembered) | out.alive_tokens | set(listed)):
         if rid in out.robots:
             row = _robot_row(out.robots[rid])
             row["liveliness"] = rid in out.alive_tokens
+        elif rid in unverified:
+            row = _unverified_row(rid, rid in out.alive_tokens, listed.get(rid, []))
         else:
             row = _silent_row(rid, rid in out.alive_tokens, sorted(remembered.get(rid, [])), listed.get(rid, []))
         rows.append(row)
@@ -58,7 +70,8 @@ def report(out) -> dict:
                  "rejected": dict(sorted(w.rejected.items())), "bytes_in": w.bytes_in,
                  "bytes_out": w.bytes_out, "msgs_in": w.msgs_in, "msgs_out": w.msgs_out,
                  "extra": dict(w.extra)}
-    return {"world": world, "robots": rows, "complete": out.complete(), "missing": out.missing()}
+    return {"world": world, "robots": rows, "complete": out.complete(), "missing": out.missing(),
+            "unverified": sorted(unverified)}
 
 
 def _fmt(v, spec: str = "") -> str:
@@ -142,7 +155,8 @@ def render(doc: dict, swarm: str, took_s: float):
 def _alive_cell(r: dict) -> str:
     if r["answered"]:
         return "yes" if r["alive"] else "[red]no[/red]"
-    return "[red]silent[/red]" if r.get("state") == "silent" else "[yellow]lost[/yellow]"
+    return {"silent": "[red]silent[/red]", "unverified": "[yellow]unverified[/yellow]"}.get(
+        r.get("state"), "[yellow]lost[/yellow]")
 
 
 def console():

@@ -59,8 +59,10 @@ class RobotLink:
         own_map = keys.map_summary(sw, me)
         self._keep(s.declare_subscriber(keys.frames(sw, me), lambda x: frames_q.put(
             (str(x.key_expr), x.payload.to_bytes()))))
-        self._keep(s.declare_subscriber(keys.map_all(sw), lambda x: None if str(x.key_expr) == own_map else q.put(
-            PeerMapIn(str(x.key_expr), x.payload.to_bytes()))))  # our own key: dropped before it is copied
+        for peer in self.cfg.scenario.robot_ids():  # the run's other robots only: nothing we would ignore arrives
+            if peer != me:
+                self._keep(s.declare_subscriber(keys.map_summary(sw, peer), lambda x: q.put(
+                    PeerMapIn(str(x.key_expr), x.payload.to_bytes()))))
         self._keep(live.declare_subscriber(keys.alive_all(sw), lambda x: q.put(
             PeerToken(str(x.key_expr), x.kind == zenoh.SampleKind.PUT)), history=True))
         self._keep(live.declare_subscriber(keys.world_alive(sw), lambda x: q.put(

@@ -218,9 +218,11 @@ class WorldQueries:
     def _status(self, k: int) -> Status:
         """The world's Status at step ``k`` (queryable counts in ``extra``)."""
         wall = time.monotonic() - self.t_start if self.t_start else 0.0
+        roster = ",".join(self.ids)  # the run's robots, for status (a Status string holds 256 characters)
         return Status(role="world", id="world", pid=os.getpid(), step=k, peers_alive=sorted(self.alive),
                       rejected=dict(self.admission.rejected),
-                      extra={"steps": self.cfg.scenario.steps, "done": self.done, "wall_s": round(wall, 3),
+                      extra={"steps": self.cfg.scenario.steps, "robots": roster if len(roster) <= 256 else None,
+                             "done": self.done, "wall_s": round(wall, 3),
                              "resumed_from": self.resumed_from,
                              "pace": "lockstep" if self.cfg.factor is None else self.cfg.factor,
                              **self.query_stats.snapshot()})
