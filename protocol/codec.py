@@ -24,16 +24,18 @@ import numpy as np
 
 from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, array_specs
 from protocol.errors import MALFORMED, SCHEMA, SHAPE, TOO_LARGE, VERSION, ProtocolError
+from protocol.events import ChaosEvent
 from protocol.mapupdate import MapUpdate
 from protocol.messages import MESSAGE_TYPES as CORE_TYPES
 from protocol.results import RobotResult, TruthLog
 
 __all__ = ["ALLOWED_DTYPES", "Limits", "DEFAULT_LIMITS", "MESSAGE_TYPES", "encode", "decode"]
 
-#: kind literal -> model class: every wire message (``protocol.messages``, ``protocol.mapupdate``)
-#: and the end-of-run collection messages (``protocol.results``); the decoder's dispatch table
+#: kind literal -> model class: every wire message (``protocol.messages``, ``protocol.mapupdate``),
+#: the end-of-run collection messages (``protocol.results``) and up's chaos events
+#: (``protocol.events``); the decoder's dispatch table
 MESSAGE_TYPES: dict[str, type[Message]] = {**CORE_TYPES, "map_update": MapUpdate, "robot_result": RobotResult,
-                                           "truth_log": TruthLog}
+                                           "truth_log": TruthLog, "chaos_event": ChaosEvent}
 
 ALLOWED_DTYPES = ("float32", "float64", "int16", "int32", "int64", "bool", "uint8", "uint16")
 _ENVELOPE = frozenset(("dtype", "shape", "data"))

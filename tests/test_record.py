@@ -1,9 +1,10 @@
 """``cslam record`` / ``evaluate``: (a) our MCAP writer round-trips losslessly through the mcap
 reader (payload bytes and order per channel), every channel has a schema that describes its
 messages, and a file cut short by an exception is still valid; (b) a real lockstep ``cslam up``
-recorded by ``cslam record`` beside it, then ``cslam evaluate`` of the recording alone, equals
-the live metrics.json (wall_s excepted). Processes on tcp/127.0.0.1, multicast off, polled to
-deadlines, killed in ``finally``.
+recorded by ``cslam record`` beside it (the robots' --feedback / --trust from their Status), then ``cslam
+evaluate`` of the recording alone, equals the live metrics.json, feedback and peer_trust
+included (wall_s excepted). Processes on tcp/127.0.0.1, multicast off, polled to deadlines,
+killed in ``finally``.
 """
 from __future__ import annotations
 
@@ -158,15 +159,16 @@ def test_recorded_up_run_evaluates_to_its_metrics(tmp_path):
 
     swarm, out, mcap = f"rec{os.getpid()}{free_tcp_port()}", tmp_path / "up", tmp_path / "run.mcap"
     up = subprocess.Popen([sys.executable, "-m", "swarm.cli.main", "up", "--scenario", "paper-square", "--steps", "200",
-                           "--seed", "1", "--pace", "lockstep", "--out", str(out), "--no-plots", "--no-progress",
-                           "--swarm", swarm, "--timeout", "60"], stderr=subprocess.PIPE, text=True,
+                           "--seed", "1", "--pace", "lockstep", "--trust", "off", "--out", str(out), "--no-plots",
+                           "--no-progress", "--swarm", swarm, "--timeout", "60"], stderr=subprocess.PIPE, text=True,
                           start_new_session=True)
     procs = [up]
     try:
         run = _poll(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 20, "run.json")
         rec = subprocess.Popen(cslam("record", "--out", str(mcap), "--swarm", swarm, "-e", run["endpoints"]["world"],
                                      "--no-multicast-scouting", "--scenario", "paper-square", "--steps", "200",
-                                     "--seed", "1"), stderr=subprocess.PIPE, text=True, start_new_session=True)
+                                     "--seed", "1"),  # --feedback / --trust: from the robots' Status
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
         procs.append(rec)
         _, up_err = up.communicate(timeout=60)
         assert up.returncode == 0, up_err[-2000:]
@@ -184,8 +186,7 @@ def test_recorded_up_run_evaluates_to_its_metrics(tmp_path):
     live, again = json.loads((out / "metrics.json").read_text()), json.loads((ev / "metrics.json").read_text())
     assert live["wall_s"] > 0 and again["wall_s"] > 0
     live.pop("wall_s"), again.pop("wall_s")
-    live.pop("feedback"), live.pop("peer_trust")  # the robots' flags: up writes them, a recording does not hold them
-    assert _same(live, again) == []
+    assert _same(live, again) == [] and (again["feedback"], again["peer_trust"]) == ("off", "off")
     assert live["methods"]["mp"]["landmark_rmse_m"] > 0  # a real run, fused
     for name in ("traj_r1_est.tum", "traj_r2_gt.tum", "map_r1.csv", "fused_mp.csv"):
         assert (ev / name).read_text() == (out / name).read_text(), name

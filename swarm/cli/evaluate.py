@@ -5,6 +5,10 @@ was given; ``cslam up --record`` gives them all); a flag given here wins. The st
 comes from the recorded truth, the fusion methods and faulty robots (those that fused
 nothing) from the recorded results. Writes what ``cslam up`` writes except status.json,
 maps.npz and logs/ (``swarm.node.evaluate``); ``wall_s`` is the recording's span.
+metrics.json's ``feedback`` / ``peer_trust`` are the robots' ``--feedback`` / ``--trust``:
+this command's flags, else the metadata, else the robots' recorded Status ``extra`` (keys
+``feedback`` / ``peer_trust``, when the robots publish them); unknown: left out, with a note.
+A damaged recording (``swarm.node.mcap_read``) is one line and exit code 2.
 """
 from __future__ import annotations
 
@@ -30,6 +34,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     g.add_argument("--duration", type=float, default=None, help="dataset: seconds replayed")
     g.add_argument("--robots", default=None, help="dataset: robots run")
     g.add_argument("--fault", action="append", default=[], metavar="RID=SPEC", help="as cslam up --fault")
+    g.add_argument("--feedback", choices=("off", "ci"), default=None, help="the robots' --feedback (metrics.json)")
+    g.add_argument("--trust", choices=("on", "off"), default=None, help="the robots' --trust (metrics.json)")
     p.set_defaults(run=run)
     return p
 
@@ -63,6 +69,45 @@ def run_namespace(args, rec) -> argparse.Namespace:
     return ns
 
 
+def robot_flags(args, rec, statuses: dict[str, str]) -> dict[str, str]:
+    """metrics.json's ``feedback`` / ``peer_trust``: this command's ``--feedback`` / ``--trust``,
+    else the recording's metadata, else ``statuses`` (what the robots' Status said); unknown
+    ones are left out, with a note on stderr."""
+    out = {}
+    for flag, field, choices in (("feedback", "feedback", ("off", "ci")), ("trust", "peer_trust", ("on", "off"))):
+        value = getattr(args, flag, None) or rec.meta.get(flag) or statuses.get(field)
+        if value is None:
+            print(f"cslam evaluate: the recording does not say the robots' --{flag} (record with --{flag}, or "
+                  f"pass it here): metrics.json has no {field}", file=sys.stderr)
+        elif value not in choices:
+            from swarm.cli.errors import UsageError
+
+            raise UsageError(f"the recording gives the robots' --{flag} as {value!r:.40}: not one of {choices}")
+        else:
+            out[field] = value
+    return out
+
+
+def status_flags(path) -> dict[str, str]:
+    """``feedback`` / ``peer_trust`` as every recorded robot Status ``extra`` says them (a key the
+    robots do not publish, or disagree on, is left out)."""
+    from protocol.codec import decode
+    from protocol.errors import ProtocolError
+    from swarm.node.mcap_record import Kind, Origin, read_entries
+
+    seen: dict[str, set[str]] = {}
+    for e in read_entries(path, {Origin.REPLY}, {Kind.STATUS}, log_time_order=False):
+        try:
+            msg = decode(e.payload)
+        except ProtocolError:
+            continue
+        if msg.kind == "status" and msg.role == "robot":
+            for field in ("feedback", "peer_trust"):
+                if isinstance(msg.extra.get(field), str):
+                    seen.setdefault(field, set()).add(msg.extra[field])
+    return {field: values.pop() for field, values in seen.items() if len(values) == 1}
+
+
 def _scenario(ns):
     """(scenario, dataset plan or None) of the run flags, faults applied."""
     from swarm.cli.common import dataset_plan, parse_fault, scenario, with_fault
@@ -87,15 +132,21 @@ def _placeholder_fault(robot: str):
 def run(args) -> int:
     """Load the recording, rebuild the RunResult, write the outputs, print the summary."""
     from swarm.cli.errors import UsageError
-    from swarm.report.table import print_summary
-    from swarm.node.evaluate import RecordingError, evaluate, fit_scenario, load
+    from swarm.node.evaluate import RecordingError, fit_scenario, load
+    from swarm.node.mcap_read import RecordingReadError, check
     from swarm.report.files import prepare_dir
+    from swarm.report.table import print_summary
 
     try:
+        check(args.recording)
         rec = load(args.recording)
-    except (OSError, ValueError, KeyError) as exc:  # missing file, not MCAP, not ours
+        statuses = status_flags(args.recording)
+    except RecordingReadError as exc:  # missing, not MCAP, cut short, corrupt: the text names the file
+        raise UsageError(str(exc)) from None
+    except (OSError, ValueError, KeyError) as exc:  # not one of ours
         raise UsageError(f"cannot read recording {args.recording}: {exc}") from None
     ns = run_namespace(args, rec)
+    flags = robot_flags(args, rec, statuses)
     sc, plan = _scenario(ns)
     try:
         sc = fit_scenario(sc, rec, _placeholder_fault, fit_steps=plan is None)
@@ -105,6 +156,19 @@ def run(args) -> int:
     if not all(r.done for r in rec.results.values()) or not rec.truth.done:
         print("cslam evaluate: the recorded run had not finished: metrics of what was recorded",
               file=sys.stderr)
-    metrics, written = evaluate(rec, sc, ns.seed, out, plots=not args.no_plots, plan=plan)
+    metrics, written = _write(rec, sc, ns.seed, out, not args.no_plots, plan, flags)
     print_summary(metrics, out, written)
     return 0
+
+
+def _write(rec, sc, seed: int, out, plots: bool, plan, flags: dict[str, str]):
+    """``swarm.node.evaluate.evaluate`` with the robots' flags in the result's extra (metrics.json's
+    ``feedback`` / ``peer_trust``, as ``cslam up`` writes them); (metrics, files written)."""
+    from swarm.node.evaluate import run_result
+    from swarm.report.summary import build_metrics
+    from swarm.report.write import write_outputs
+
+    res = run_result(rec, sc, seed, plan)
+    res.extra = {**res.extra, **flags}
+    metrics = build_metrics(res, rec.wall_s)
+    return metrics, write_outputs(res, metrics, out, plots=plots)

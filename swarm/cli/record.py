@@ -5,7 +5,8 @@ first endpoint that opens, retried until ``--wait``; else the mode given), recor
 the world's liveliness token goes (or ``--timeout``, Ctrl-C, SIGTERM) and finishes the
 file in every case. The run flags (``--scenario``, ``--seed``, ...) are not used to
 record: they are stored in the file's ``cslam.run`` metadata so that ``cslam evaluate``
-needs nothing but the file; give the ones ``cslam up`` was given.
+needs nothing but the file; give the ones ``cslam up`` was given (``--feedback`` /
+``--trust`` are the robots' flags, which metrics.json reports).
 """
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                        ("--robots", "dataset: robots run")):
         g.add_argument(flag, default=None, help=what)
     g.add_argument("--fault", action="append", default=[], metavar="RID=SPEC", help="as cslam up --fault")
+    g.add_argument("--feedback", choices=("off", "ci"), default=None, help="the robots' --feedback")
+    g.add_argument("--trust", choices=("on", "off"), default=None, help="the robots' --trust")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -44,7 +47,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run_metadata(args) -> dict:
     """The ``cslam.run`` metadata of the recording (strings; flags not given are left out)."""
     meta = {"swarm": args.swarm, "recorded_at_ns": time.time_ns()}
-    for name in ("scenario", "seed", "steps", "fuse_every", "dataset", "duration", "robots"):
+    for name in ("scenario", "seed", "steps", "fuse_every", "dataset", "duration", "robots", "feedback", "trust"):
         meta[name] = getattr(args, name)
     if args.fault:
         meta["faults"] = ";".join(args.fault)

@@ -6,6 +6,8 @@ on its key with the swarm renamed to S if given. Unless ``--no-serve``, the repl
 answers Status / result / truth-log queries with the latest recorded replies and replays
 the liveliness tokens, so ``cslam status`` and ``cslam view`` work on a replayed swarm.
 Connection flags as every networked command (default: peer, multicast scouting).
+A damaged file (``swarm.node.mcap_read``: not MCAP, cut short, corrupt) is one line and exit
+code 2: before anything is published when its ends show it, else where the damage is met.
 """
 from __future__ import annotations
 
@@ -51,6 +53,12 @@ def _checked(args) -> None:
         raise UsageError("--linger must be >= 0")
     if not Path(args.recording).is_file():
         raise UsageError(f"no recording {args.recording}")
+    from swarm.node.mcap_read import RecordingReadError, check
+
+    try:
+        check(args.recording)
+    except RecordingReadError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def run(args) -> int:
@@ -75,12 +83,15 @@ def run(args) -> int:
         if session is None:
             return 1
         cfg = ReplayConfig(args.swarm, args.speed, not args.no_serve, args.linger)
+        player = Replayer(session, args.recording, cfg, stop)
         try:
-            summary = Replayer(session, args.recording, cfg, stop).run()
-        except (ValueError, KeyError) as exc:  # not an MCAP file, or not one of ours
+            summary = player.run()
+        except (ValueError, KeyError) as exc:  # damaged part way (RecordingReadError), or not one of ours
             from swarm.cli.errors import UsageError
+            from swarm.node.mcap_read import RecordingReadError
 
-            raise UsageError(f"cannot replay {args.recording}: {exc}") from None
+            what = str(exc) if isinstance(exc, RecordingReadError) else f"cannot replay {args.recording}: {exc!r}"
+            raise UsageError(f"{what} (stopped after {player.summary.messages} messages)") from None
     note(f"{summary.messages} messages ({summary.payload_bytes} bytes) in {summary.wall_s:.1f} s, "
          f"{summary.answered} query replies")
     return 1 if stop.is_set() else 0

@@ -77,6 +77,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--view", action="store_true",
                    help="watch the run live in a Rerun viewer (cslam view; needs a screen)")
     p.add_argument("--view-save", metavar="FILE.rrd", default=None, help="watch the run into a Rerun file instead")
+    p.add_argument("--view-particles", action="store_true",
+                   help="--view / --view-save: also log every particle's landmark positions (cslam view --particles)")
     p.add_argument("--chaos", action="append", default=[], metavar="SPEC",
                    help="inject a fault at a world step: kill:ROBOT@STEP, freeze:ROBOT@STEP+SECONDS, "
                         "restart:ROBOT@STEP, kill:world@STEP, restart:world@STEP; repeatable")

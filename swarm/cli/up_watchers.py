@@ -17,12 +17,20 @@ READY_TIMEOUT_S = 30.0
 
 
 def run_flags(args) -> list[str]:
-    """The run flags of ``up`` as ``cslam record`` stores them (its ``cslam.run`` metadata)."""
-    out = ["--scenario", args.scenario, "--seed", str(args.seed)]
+    """The run flags of ``up`` as ``cslam record`` stores them (its ``cslam.run`` metadata), the
+    robots' ``--feedback`` / ``--trust`` included."""
+    out = ["--scenario", args.scenario, "--seed", str(args.seed), "--feedback", args.feedback, "--trust", args.trust]
     for name in ("steps", "fuse_every", "dataset", "duration", "robots"):
         if getattr(args, name) is not None:
             out += [f"--{name.replace('_', '-')}", str(getattr(args, name))]
     return out + [x for f in args.fault for x in ("--fault", f)]
+
+
+def view_flags(args) -> list[str]:
+    """What ``cslam view`` is told about the run: its ``--fault`` specs (logged as "fault injected"
+    events) and ``--particles`` when up has a ``view_particles`` flag set."""
+    out = [x for f in args.fault for x in ("--fault", f)]
+    return out + (["--particles"] if getattr(args, "view_particles", False) else [])
 
 
 def start_watchers(args, swarm: str, endpoint, free_port, log_dir: Path) -> tuple[list[Child], list[str]]:
@@ -33,7 +41,7 @@ def start_watchers(args, swarm: str, endpoint, free_port, log_dir: Path) -> tupl
         specs.append(("record", ["--out", str(Path(args.record).resolve()), *run_flags(args)], "recording swarm"))
     if args.view or args.view_save is not None:
         sink = ["--save", str(Path(args.view_save).resolve())] if args.view_save is not None else []
-        specs.append(("view", sink, "watching swarm"))
+        specs.append(("view", [*sink, *view_flags(args)], "watching swarm"))
     secure = ["--secure", str(Path(args.secure).resolve())] if args.secure is not None else []
     watchers, world_extra = [], []
     for name, argv, _ready in specs:

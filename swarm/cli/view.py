@@ -1,13 +1,16 @@
 """``cslam view``: watch a running swarm (or a recording) in Rerun.
 
 Per robot its estimated and true trajectories, landmark estimates with 2-sigma covariance
-ellipses, fused maps, the true landmarks, time series of landmark error per method, Neff
-and fusion round time, and joined / lost events (``swarm.node.viewer_log``), on the
-timelines ``step`` and ``wall``. Where the data goes: a Rerun viewer spawned by default
-(needs a screen), ``--web`` a web viewer served from this process, ``--save FILE.rrd`` a
-file. Live (``swarm.node.viewer``): connects like ``cslam status`` and stops when the
-world leaves (``--stay``: only on Ctrl-C / ``--timeout``). ``--recording FILE.mcap``
-logs a ``cslam record`` file instead, without Zenoh.
+ellipses (``--particles``: every particle's landmarks too), fused maps, the true landmarks,
+time series of landmark error per method, Neff, fusion round time, bytes/s in and out and
+fusion weights, and joined / lost / rejoined / fault injected events
+(``swarm.node.viewer_log``), on the timelines ``step`` and ``wall``. Where the data goes: a
+Rerun viewer spawned by default (needs a screen), ``--web`` a web viewer served from this
+process, ``--save FILE.rrd`` a file. Live (``swarm.node.viewer``): connects like ``cslam
+status`` and stops when the world leaves (``--stay``: only on Ctrl-C / ``--timeout``).
+``--recording FILE.mcap`` logs a ``cslam record`` file instead, without Zenoh; a damaged
+one (``swarm.node.mcap_read``) is one line and exit code 2, and a ``--save`` file begun
+before the damage showed is removed.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import os
 import signal
 import sys
 import threading
+import time
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -29,6 +33,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     sink.add_argument("--web", action="store_true", help="serve the Rerun web viewer from this process")
     p.add_argument("--web-port", type=int, default=0, help="--web: HTTP port (default: a free one)")
     p.add_argument("--recording", metavar="FILE.mcap", default=None, help="log this recording instead of a live swarm")
+    p.add_argument("--particles", action="store_true",
+                   help="also log every particle's landmark positions (robots/R/landmarks/particles; large)")
+    p.add_argument("--fault", action="append", default=[], metavar="RID=SPEC",
+                   help="a robot's --fault (as cslam up --fault), logged as a 'fault injected' event "
+                        "(cslam up --view passes its own; a recording's are read from it)")
     p.add_argument("--timeout", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--stay", action="store_true", help="keep going after the world leaves")
     p.add_argument("--wait", type=float, default=20.0, help="seconds to keep trying to open the session (default 20)")
@@ -81,12 +90,20 @@ def _checked(args) -> None:
         raise UsageError("no screen for a Rerun viewer (DISPLAY unset): use --save FILE.rrd or --web")
     if args.recording is not None and not Path(args.recording).is_file():
         raise UsageError(f"no recording {args.recording}")
+    if args.recording is not None:
+        from swarm.node.mcap_read import RecordingReadError, check
+
+        try:
+            check(args.recording)
+        except RecordingReadError as exc:
+            raise UsageError(str(exc)) from None
     if args.save is not None and not Path(args.save).resolve().parent.is_dir():
         raise UsageError(f"cannot write {args.save}: no such directory")
 
 
 def run(args) -> int:
     """Log the swarm (or recording) to Rerun; 0 if anything was logged, 1 if nothing was."""
+    from swarm.node.mcap_read import RecordingReadError
     from swarm.node.viewer_log import SwarmView, feed_recording
 
     _checked(args)
@@ -94,14 +111,19 @@ def run(args) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     rec = _stream(args)
-    view = SwarmView(rec)
+    view = SwarmView(rec, particles=args.particles)
+    damaged = None
     try:
-        if args.recording is not None:
-            n = feed_recording(view, args.recording)
-        else:
-            n = _live(args, view, stop)
+        n = feed_recording(view, args.recording, args.fault) if args.recording is not None else _live(args, view, stop)
+    except RecordingReadError as exc:  # found part way through the file (check() saw its ends whole)
+        damaged, n = exc, 0
     finally:
         lost = _close(rec, args)
+    if damaged is not None:
+        _drop_partial(args)
+        from swarm.cli.errors import UsageError
+
+        raise UsageError(str(damaged))
     if lost:
         print(f"cslam view: the Rerun viewer went away ({lost}); without a screen use --save FILE.rrd or --web",
               file=sys.stderr, flush=True)
@@ -112,6 +134,14 @@ def run(args) -> int:
         print("cslam view: still serving the web viewer; Ctrl-C to stop", file=sys.stderr, flush=True)
         stop.wait()
     return 0 if n else 1
+
+
+def _drop_partial(args) -> None:
+    """Remove the ``--save`` file of a recording that turned out damaged (it holds only a part)."""
+    from pathlib import Path
+
+    if args.save is not None:
+        Path(args.save).unlink(missing_ok=True)
 
 
 def _live(args, view, stop: threading.Event) -> int:
@@ -127,5 +157,6 @@ def _live(args, view, stop: threading.Event) -> int:
                                   lambda m: print(f"cslam view: {m}", file=sys.stderr, flush=True))
         if session is None:
             return 0
+        view.faults(args.fault, time.time_ns())
         cfg = ViewConfig(args.swarm, timeout_s=args.timeout, exit_with_world=not args.stay)
         return LiveViewer(session, view, cfg, stop).run()

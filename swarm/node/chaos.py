@@ -16,7 +16,8 @@ status, polled), so an action fires at the first poll that sees the world at or 
 Every fired action is an ``Event``: when, which robots survived it, after how many seconds
 each survivor marked the target lost (its status ``extra.lost``; for the
 world ``extra.world_alive``), and after a restart or a thaw how long the target took to
-catch up with the world's step. ``report()`` is the content of ``chaos.json``.
+catch up with the world's step. ``report()`` is the content of ``chaos.json``. ``announce``
+puts each fired action as a ``protocol.events.ChaosEvent`` for a viewer or recorder.
 """
 from __future__ import annotations
 
@@ -202,3 +203,19 @@ def _sees_lost(st, target: str) -> bool:
     if target == WORLD:
         return st.extra.get("world_alive") is False
     return target in set(filter(None, str(st.extra.get("lost", "")).split(",")))
+
+
+def announce(session, swarm: str, ev: Event) -> None:
+    """Put fired action ``ev`` as a ``protocol.events.ChaosEvent`` on ``cslam/<swarm>/chaos`` (from
+    up's loop, never a callback); a Zenoh error only loses the notice, never the run."""
+    import zenoh
+
+    from protocol.codec import encode
+    from protocol.events import ChaosEvent, chaos
+
+    msg = ChaosEvent(action=ev.spec.action.value, target=ev.spec.target, step=ev.spec.step,
+                     fired_step=ev.fired_step, seconds=ev.spec.seconds)
+    try:
+        session.put(chaos(swarm), encode(msg), congestion_control=zenoh.CongestionControl.DROP)  # never stall up
+    except zenoh.ZError:
+        pass

@@ -1,4 +1,4 @@
-"""The MCAP layout of a cslam recording: key kinds, channel schemas, streaming writer, reader.
+"""The MCAP layout of a cslam recording and its streaming writer (readers: ``swarm.node.mcap_read``).
 
 One MCAP file holds one run as seen from one process (``cslam record``):
 
@@ -18,116 +18,27 @@ One MCAP file holds one run as seen from one process (``cslam record``):
 
 Times: ``log_time`` = receive time, ``publish_time`` = the sample's Zenoh timestamp when
 it has one (else equal to log_time), both ns since the UNIX epoch.
+
+The key layout (``Kind``, ``Origin``, ``classify``, ``Entry``) lives in ``swarm.node.mcap_keys``
+and the readers (``check``, ``read_entries``, ``read_metadata``, ``span_s``, whose damaged-file
+error is ``RecordingReadError``) in ``swarm.node.mcap_read``; both are re-exported here.
 """
 from __future__ import annotations
 
-import enum
 import json
-from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
-PROFILE = "cslam"
-RUN_METADATA = "cslam.run"
+from swarm.node.mcap_keys import (MODEL_OF, PROFILE, RUN_METADATA, Entry, KeyInfo, Kind, Origin, classify,
+                                  payload_kind, rename_swarm)
+from swarm.node.mcap_read import RecordingReadError, check, read_entries, read_metadata, span_s
+
+__all__ = ["PROFILE", "RUN_METADATA", "RAW_ENCODING", "CHUNK_BYTES", "MODEL_OF", "Kind", "Origin", "KeyInfo",
+           "Entry", "classify", "payload_kind", "rename_swarm", "RecordingWriter", "RecordingReadError", "check",
+           "read_entries", "read_metadata", "span_s"]
+
 RAW_ENCODING = "msgpack"
 CHUNK_BYTES = 1 << 20  # the writer holds at most this much uncompressed data in memory
-
-
-class Kind(str, enum.Enum):
-    """Key kinds of ``protocol.keys`` / ``protocol.results`` (the third key chunk)."""
-
-    FRAMES = "frames"
-    ARCHIVE = "archive"
-    MAP = "map"
-    FUSED = "fused"
-    STEP_DONE = "done"
-    STATUS = "status"
-    TRUTH = "truth"
-    COMM_GRAPH = "graph"
-    ALIVE = "alive"
-    RESULT = "result"
-    TRUTH_LOG = "truthlog"
-    OTHER = "other"
-
-
-class Origin(str, enum.Enum):
-    """How a recorded message reached the recorder."""
-
-    SAMPLE = "sample"
-    REPLY = "reply"
-    LIVELINESS = "liveliness"
-
-
-#: kind -> kind literal of the wire model (``protocol.codec.MESSAGE_TYPES``)
-MODEL_OF = {Kind.FRAMES: "sensor_frame", Kind.ARCHIVE: "sensor_frame", Kind.MAP: "map_summary",
-            Kind.FUSED: "fused_map", Kind.STEP_DONE: "step_done", Kind.STATUS: "status",
-            Kind.TRUTH: "ground_truth", Kind.COMM_GRAPH: "comm_graph", Kind.RESULT: "robot_result",
-            Kind.TRUTH_LOG: "truth_log"}
-_ROBOT_KEYED = {Kind.FRAMES, Kind.ARCHIVE, Kind.MAP, Kind.FUSED, Kind.STEP_DONE, Kind.RESULT}
-
-
-def payload_kind(payload: bytes) -> str | None:
-    """The ``kind`` literal of an encoded message (``protocol.codec``: a msgpack map whose first
-    entries are ``v`` and ``kind``), read without decoding the rest; None if it has none."""
-    import msgpack
-
-    try:
-        up = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
-        up.feed(payload)
-        for _ in range(min(up.read_map_header(), 2)):
-            if up.unpack() == "kind":
-                kind = up.unpack()
-                return kind if isinstance(kind, str) else None
-            up.skip()
-    except (ValueError, msgpack.UnpackException, msgpack.OutOfData, TypeError):
-        return None
-    return None
-
-
-@dataclass(frozen=True)
-class KeyInfo:
-    """What a key says: swarm, kind, robot id (None for world/swarm-wide keys)."""
-
-    swarm: str
-    kind: Kind
-    robot: str | None
-
-
-def classify(key: str) -> KeyInfo:
-    """Split ``cslam/<swarm>/<kind>[/robot]/<id>`` into a :class:`KeyInfo` (unknown kinds: OTHER)."""
-    parts = str(key).split("/")
-    swarm = parts[1] if len(parts) > 1 else ""
-    try:
-        kind = Kind(parts[2]) if len(parts) > 2 and parts[2] != Kind.OTHER.value else Kind.OTHER
-    except ValueError:
-        kind = Kind.OTHER
-    robot = None
-    if kind in _ROBOT_KEYED and len(parts) == 4:
-        robot = parts[3]
-    elif kind in (Kind.STATUS, Kind.ALIVE) and len(parts) == 5 and parts[3] == "robot":
-        robot = parts[4]
-    return KeyInfo(swarm, kind, robot)
-
-
-def rename_swarm(key: str, swarm: str) -> str:
-    """``key`` with its swarm chunk (the second) replaced by ``swarm``."""
-    parts = str(key).split("/")
-    return "/".join([parts[0], swarm, *parts[2:]]) if len(parts) > 2 else key
-
-
-@dataclass(frozen=True)
-class Entry:
-    """One recorded message. Times [ns since the UNIX epoch]; payload = the exact bytes."""
-
-    topic: str
-    kind: Kind
-    origin: Origin
-    robot: str | None
-    publisher: str
-    log_ns: int
-    pub_ns: int
-    payload: bytes
 
 
 class RecordingWriter:
@@ -218,52 +129,3 @@ class RecordingWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def read_entries(path: str | Path, origins: set[Origin] | None = None,
-                 kinds: set[Kind] | None = None, log_time_order: bool = True) -> Iterator[Entry]:
-    """Every raw/liveliness message of the recording (views skipped), filtered by origin and kind
-    (only the chunks holding wanted channels are read, when the file has its summary)."""
-    from mcap.reader import make_reader
-
-    def wanted(meta: dict) -> bool:
-        return meta.get("origin") in {o.value for o in Origin} \
-            and (origins is None or meta["origin"] in {o.value for o in origins}) \
-            and (kinds is None or meta.get("kind") in {k.value for k in kinds})
-
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        topics = None if summary is None else sorted({c.topic for c in summary.channels.values() if wanted(c.metadata)})
-        if topics == []:
-            return
-        for _schema, ch, msg in reader.iter_messages(topics=topics, log_time_order=log_time_order):
-            meta = ch.metadata
-            if not wanted(meta):
-                continue
-            yield Entry(ch.topic, Kind(meta["kind"]), Origin(meta["origin"]), meta.get("robot") or None,
-                        meta.get("publisher", ""), msg.log_time, msg.publish_time, msg.data)
-
-
-def span_s(path: str | Path) -> float:
-    """Seconds from the first to the last message of the recording (its summary statistics)."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as fh:
-        summary = make_reader(fh).get_summary()
-    stats = None if summary is None else summary.statistics
-    if stats is None or not stats.message_count:
-        return 0.0
-    return (stats.message_end_time - stats.message_start_time) / 1e9
-
-
-def read_metadata(path: str | Path, name: str = RUN_METADATA) -> dict[str, str]:
-    """The ``name`` metadata record of the recording merged (later records win); {} if none."""
-    from mcap.reader import make_reader
-
-    out: dict[str, str] = {}
-    with open(path, "rb") as fh:
-        for record in make_reader(fh).iter_metadata():
-            if record.name == name:
-                out.update(record.metadata)
-    return out

@@ -73,7 +73,8 @@ def robot_status(node, now: float):
     archive duplicates; dropped, not rejected), rejoins (new sessions this process
     opened, ``swarm.node.rejoin``), and after a resume or rejoin resumed_from /
     catchup_s / catchup_steps; trust (``trust_text``: each peer's trust state, "" when the
-    robot does not judge its peers). ``peer_map_age_s`` covers lost peers too (their age keeps growing).
+    robot does not judge its peers); feedback / peer_trust (its ``--feedback`` / ``--trust``, so a
+    recording holds them). ``peer_map_age_s`` covers lost peers too (their age keeps growing).
     """
     cfg, rec, fw, loop, inbox = node.cfg, node.core.recorder, node.fusion, node.loop, node.inbox
     node.counters.flush_log(now)
@@ -89,7 +90,8 @@ def robot_status(node, now: float):
              "lost": ",".join(lost), "unverified": ",".join(unverified), "fused_with": ",".join(fw.fused_with),
              "checkpoint_step": node.checkpoint_step, "old_frames": loop.old_frames,
              "rejoins": node.rejoins, "seq_reanchored": inbox.admission.reanchored,
-             "trust": trust_text(node.core.trust)}
+             "trust": trust_text(node.core.trust), "feedback": cfg.core.feedback.value,
+             "peer_trust": "off" if cfg.core.trust is None else "on"}
     if loop.catchup is not None:
         extra.update({k: v for k, v in loop.catchup.items() if k != "t0"})
     return Status(role="robot", id=cfg.robot, pid=os.getpid(), step=rec.step, lag_s=lag,

@@ -27,7 +27,7 @@ from protocol.errors import ProtocolError
 from protocol.messages import Status
 from protocol.transport import ErrorCause, TransportError, ZenohOptions, open_session, prepare_process
 from sim.scenario import Scenario
-from swarm.node.chaos import WORLD, Chaos
+from swarm.node.chaos import WORLD, Chaos, announce
 from swarm.node.checkpoint import path_for
 from swarm.node.launch import Child, respawn
 
@@ -202,6 +202,7 @@ class Watcher:
                 self.chaos.tick(time.monotonic())
                 for ev in self.chaos.fire_due(self.world_step, self.children, self.live_robots(), time.monotonic()):
                     self.say(f"chaos: {ev.spec.text()} at world step {ev.fired_step}")
+                    announce(self.session, self.swarm, ev)
             self._keep_truth()
             if self.world_done and set(self.live_robots()) <= self.done_robots:
                 return Outcome.DONE

@@ -1,7 +1,8 @@
 """``cslam view``'s Zenoh loop: a running swarm's maps, truth and status into a ``SwarmView``.
 
 Subscribes to every robot's MapSummary and FusedMap (``keys.map_all`` / ``keys.fused_all``;
-frames are not needed and not pulled) and to the swarm's liveliness tokens, and asks,
+frames are not needed and not pulled), to ``cslam up``'s ChaosEvents (``protocol.events.chaos``)
+and to the swarm's liveliness tokens, and asks,
 every ``truth_poll_s``, the world's GroundTruth (true landmarks, true poses), every
 ``status_poll_s`` every Status (Neff, fusion round time), and every ``truth_log_poll_s``
 the world's TruthLog (whole true trajectories). Callbacks only enqueue (key, payload,
@@ -48,11 +49,12 @@ class LiveViewer:
         import zenoh
 
         from protocol import keys
+        from protocol.events import chaos
 
         sw, q = self.cfg.swarm, self.q
         subs = [self.session.declare_subscriber(k, lambda s: q.put(
             ("msg", str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
-            for k in (keys.map_all(sw), keys.fused_all(sw))]
+            for k in (keys.map_all(sw), keys.fused_all(sw), chaos(sw))]
         subs.append(self.session.liveliness().declare_subscriber(f"cslam/{sw}/alive/**", lambda s: q.put(
             ("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True))
         return subs

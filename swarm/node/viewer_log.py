@@ -11,11 +11,18 @@ the world joining / leaving. Entities (2D, metres)::
     robots/R/pose                         Points2D     R's latest estimated pose
     robots/R/landmarks                    Points2D     R's landmark estimates (means over particles)
     robots/R/landmarks/covariance         LineStrips2D 2-sigma ellipses of their covariances
+    robots/R/landmarks/particles          Points2D     every particle's landmark xy (``particles=True`` only)
     robots/R/fused/M                      Points2D     R's fused map of method M
     metrics/landmark_err_m/M/R            Scalars      mean landmark error [m] of R's map (M =
                                                        fastslam2: local; else fused), once truth is known
     metrics/neff/R, metrics/fusion_round_ms/R  Scalars from R's Status
-    events                                TextLog      joined / lost (liveliness), undecodable messages
+    metrics/bytes_per_s/in/R, .../out/R   Scalars      R's traffic [bytes/s] between consecutive Status
+    metrics/fusion_weight/M/R/C           Scalars      mean weight robot C got in R's fused map of method M
+    events                                TextLog      joined / lost / rejoined (liveliness), fault
+                                                       injected (--fault specs, up's ChaosEvents),
+                                                       undecodable messages
+
+Derived values: ``swarm.node.viewer_derive``.
 
 Timelines: ``step`` (the message's world step) and ``wall`` (receive time, UNIX seconds).
 """
@@ -25,24 +32,18 @@ import numpy as np
 
 from swarm.node.mcap_record import Kind, classify
 from swarm.node.mcap_views import landmark_means
-
-PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
-_CIRCLE = np.stack([np.cos(np.linspace(0, 2 * np.pi, 25)), np.sin(np.linspace(0, 2 * np.pi, 25))], axis=1)
-
-
-def ellipses(xy: np.ndarray, cov: np.ndarray, sigma: float = 2.0) -> np.ndarray:
-    """(L, 25, 2) closed outlines of the ``sigma`` ellipses of covariances cov (L, 2, 2) at xy (L, 2)."""
-    vals, vecs = np.linalg.eigh(np.asarray(cov, np.float64))
-    axes = vecs * (sigma * np.sqrt(np.clip(vals, 0.0, None)))[:, None, :]
-    return np.asarray(xy, np.float64)[:, None, :] + np.einsum("lij,kj->lki", axes, _CIRCLE)
+from swarm.node.viewer_derive import (PALETTE, ByteRates, Membership, Presence, ellipses, fault_texts,
+                                      fusion_weights)
 
 
 class SwarmView:
-    """Decodes swarm messages and logs them to ``rec`` (a ``rerun.RecordingStream``)."""
+    """Decodes swarm messages and logs them to ``rec`` (a ``rerun.RecordingStream``);
+    ``particles``: also log every particle's landmark positions (large)."""
 
-    def __init__(self, rec) -> None:
-        self.rec = rec
+    def __init__(self, rec, particles: bool = False) -> None:
+        self.rec, self.particles = rec, particles
+        self.rates = ByteRates()
+        self.members = Membership()
         self.truth: np.ndarray | None = None  # (M, 2) true landmarks, row i = landmark i
         self.est: dict[str, list[tuple[float, float]]] = {}  # estimated xy of each map summary
         self.true: dict[str, list[tuple[float, float]]] = {}  # true xy of each ground-truth reply
@@ -88,9 +89,20 @@ class SwarmView:
         self.rec.log("events", rr.TextLog(text, level=level))
 
     def liveliness(self, key: str, alive: bool, wall_ns: int) -> None:
-        """A robot's or the world's liveliness token appeared (``alive``) or went."""
+        """A robot's or the world's liveliness token appeared (``alive``) or went (repeats: not logged)."""
         who = classify(key).robot or "world"
-        self.event(f"{who} {'joined' if alive else 'lost'}", wall_ns, "INFO" if alive else "WARN")
+        change = self.members.change(who, alive)
+        if change is not None:
+            self.event(f"{who} {change.value}", wall_ns, "WARN" if change is Presence.LOST else "INFO")
+
+    def faults(self, specs: list[str], wall_ns: int) -> None:
+        """A "fault injected" event (step 0: from the start; ``wall_ns`` [ns since the UNIX epoch])
+        for each ``--fault RID=SPEC`` of the run."""
+        import rerun as rr
+
+        for text in fault_texts(specs):
+            self._time(0, wall_ns)
+            self.rec.log("events", rr.TextLog(text, level="WARN"))
 
     # ---------------------------------------------------------------- per message kind
 
@@ -107,6 +119,11 @@ class SwarmView:
                                                            class_ids=np.asarray(msg.ids, np.uint16)))
         self.rec.log(f"robots/{r}/landmarks/covariance",
                      rr.LineStrips2D(ellipses(xy, msg.covariances), colors=[color], radii=[0.02]))
+        if self.particles:
+            n = msg.positions.shape[1]
+            self.rec.log(f"robots/{r}/landmarks/particles",
+                         rr.Points2D(msg.positions.reshape(-1, 2), colors=[color], radii=[0.03],
+                                     class_ids=np.repeat(np.asarray(msg.ids, np.uint16), n)))
         self._error("fastslam2", r, msg.ids, xy)
 
     def _on_map_update(self, msg, wall_ns: int) -> None:
@@ -129,6 +146,15 @@ class SwarmView:
                      rr.Points2D(msg.positions, colors=[self._color(msg.robot)], radii=[0.2],
                                  class_ids=np.asarray(msg.ids, np.uint16)))
         self._error(msg.method, msg.robot, msg.ids, msg.positions)
+        for peer, w in fusion_weights(msg.robots, msg.weights).items():
+            self.rec.log(f"metrics/fusion_weight/{msg.method}/{msg.robot}/{peer}", rr.Scalars(w))
+
+    def _on_chaos_event(self, msg, wall_ns: int) -> None:
+        """``cslam up --chaos`` fired an action (``protocol.events.ChaosEvent``)."""
+        import rerun as rr
+
+        self._time(msg.fired_step, wall_ns)
+        self.rec.log("events", rr.TextLog(f"fault injected: {msg.text()}", level="WARN"))
 
     def _on_truth_log(self, msg, wall_ns: int) -> None:
         import rerun as rr
@@ -166,6 +192,10 @@ class SwarmView:
             self.rec.log(f"metrics/neff/{msg.id}", rr.Scalars(msg.neff))
         if msg.fusion_round_ms is not None:
             self.rec.log(f"metrics/fusion_round_ms/{msg.id}", rr.Scalars(msg.fusion_round_ms))
+        rates = self.rates.update(msg.id, msg.pid, wall_ns, msg.bytes_in, msg.bytes_out)
+        if rates is not None:
+            self.rec.log(f"metrics/bytes_per_s/in/{msg.id}", rr.Scalars(rates[0]))
+            self.rec.log(f"metrics/bytes_per_s/out/{msg.id}", rr.Scalars(rates[1]))
 
     def _landmarks(self, truth: np.ndarray) -> None:
         import rerun as rr
@@ -193,15 +223,22 @@ class SwarmView:
             self.rec.log(f"metrics/landmark_err_m/{method}/{robot}", rr.Scalars(err))
 
 
-def feed_recording(view: SwarmView, path) -> int:
-    """Feed every raw entry of a recording (``swarm.node.mcap_record``) to ``view``; returns the count."""
-    from swarm.node.mcap_record import Origin, read_entries
+def feed_recording(view: SwarmView, path, faults: tuple[str, ...] | list[str] = ()) -> int:
+    """Feed every raw entry of a recording (``swarm.node.mcap_record``) to ``view``, after the
+    "fault injected" events of its ``cslam.run`` faults and of ``faults`` (more ``RID=SPEC``);
+    returns the count of entries. ``swarm.node.mcap_read.RecordingReadError`` if the file is
+    damaged (possibly part way)."""
+    import json
 
+    from swarm.node.mcap_record import Origin, read_entries, read_metadata
+
+    recorded = [f for f in read_metadata(path).get("faults", "").split(";") if f]
+    faults = recorded + [f for f in faults if f not in recorded]
     n = 0
     for e in read_entries(path):
+        if n == 0:
+            view.faults(faults, e.log_ns)
         if e.origin is Origin.LIVELINESS:
-            import json
-
             view.liveliness(e.topic, json.loads(e.payload).get("event") == "put", e.log_ns)
         else:
             view.feed(e.topic, e.payload, e.log_ns)
