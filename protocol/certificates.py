@@ -4,7 +4,8 @@
 ``node_certificate`` a leaf for one node whose common name is the node name (the ACL's
 subject), usable as TLS server and client (mutual TLS), with the given subject alternative
 names (IP addresses or DNS names). Validity: 5 minutes back to ``VALID_DAYS`` ahead.
-Uses the ``cryptography`` package, imported inside the functions.
+Uses the ``cryptography`` package, imported inside the functions (``cslam certs`` alone
+needs it: ~0.1-0.4 s to import; a secured session loads this module but never signs).
 """
 from __future__ import annotations
 
@@ -16,14 +17,14 @@ VALID_DAYS = 3650
 
 def new_key():
     """A new EC private key on SECP256R1."""
-    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.hazmat.primitives.asymmetric import ec  # lazy: cryptography, `cslam certs` only
 
     return ec.generate_private_key(ec.SECP256R1())
 
 
 def _name(common_name: str, swarm: str | None = None):
-    from cryptography import x509
-    from cryptography.x509.oid import NameOID
+    from cryptography import x509  # lazy: cryptography, `cslam certs` only
+    from cryptography.x509.oid import NameOID  # lazy: cryptography, `cslam certs` only
 
     attrs = [x509.NameAttribute(NameOID.COMMON_NAME, common_name)]
     if swarm is not None:
@@ -39,8 +40,8 @@ def _validity(builder):
 
 def ca_certificate(key, swarm: str):
     """Self-signed CA certificate of ``swarm`` for private key ``key``."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
+    from cryptography import x509  # lazy: cryptography, `cslam certs` only
+    from cryptography.hazmat.primitives import hashes  # lazy: cryptography, `cslam certs` only
 
     name = _name(f"cslam-{swarm}-ca", swarm)
     builder = _validity(x509.CertificateBuilder().subject_name(name).issuer_name(name)
@@ -56,9 +57,9 @@ def ca_certificate(key, swarm: str):
 
 def node_certificate(key, node: str, sans: list[str], ca_key, ca_cert):
     """Certificate of ``node`` (common name) for ``key``, signed by the CA, with ``sans``."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
-    from cryptography.x509.oid import ExtendedKeyUsageOID
+    from cryptography import x509  # lazy: cryptography, `cslam certs` only
+    from cryptography.hazmat.primitives import hashes  # lazy: cryptography, `cslam certs` only
+    from cryptography.x509.oid import ExtendedKeyUsageOID  # lazy: cryptography, `cslam certs` only
 
     alt = []
     for host in sans:
@@ -83,7 +84,7 @@ def node_certificate(key, node: str, sans: list[str], ca_key, ca_cert):
 
 def key_pem(key) -> bytes:
     """Unencrypted PKCS#8 PEM of a private key."""
-    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives import serialization  # lazy: cryptography, `cslam certs` only
 
     return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                              serialization.NoEncryption())
@@ -91,6 +92,6 @@ def key_pem(key) -> bytes:
 
 def cert_pem(cert) -> bytes:
     """PEM of a certificate."""
-    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives import serialization  # lazy: cryptography, `cslam certs` only
 
     return cert.public_bytes(serialization.Encoding.PEM)

@@ -10,16 +10,14 @@ fields (symbolic dims such as ``N``/``L``), then stored as read-only C arrays.
 from __future__ import annotations
 
 import operator
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, StringConstraints, field_validator
 
 from protocol.errors import BAD_WEIGHTS, SCHEMA
 from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, fail
-
-if TYPE_CHECKING:
-    from swarm.core.frames import Frame
+from swarm.core.frames import Frame
 
 __all__ = [
     "PROTOCOL_VERSION", "Message", "SensorFrame", "MapSummary", "FusedMapMessage", "StepDone",
@@ -69,8 +67,6 @@ class SensorFrame(Message):
 
     def to_frame(self) -> Frame:
         """Return the equivalent ``swarm.core.frames.Frame`` (writable float64/int64 copies, bit-exact)."""
-        from swarm.core.frames import Frame
-
         return Frame(robot=self.robot, step=self.step, t=self.t, dt=self.dt,
                      control=self.control.copy(), observed=self.observed,
                      z=self.z.copy(), ids=self.ids.copy())

@@ -120,7 +120,8 @@ def _apply_security(opts: ZenohOptions, force: _Inserter, fill: _Inserter) -> No
 
     A peer given no `--listen` listens on tls/[::]:0 (unless the file sets listen endpoints).
     """
-    from protocol.security import DEFAULT_PEER_LISTEN, SecurityError, check_endpoints, secure_config
+    from protocol.security import (DEFAULT_PEER_LISTEN, SecurityError,  # noqa: PLC0415  lazy: ~10 ms, --secure only
+                                   check_endpoints, secure_config)
 
     try:
         check_endpoints([*opts.connect, *opts.listen])

@@ -1,1 +1,1 @@
-"""cslam sim: world model (vehicle, sensor), scenarios, dataset replay, world node."""
+"""cslam sim: world model (vehicle, sensor), scenarios, MRCLAM loading, dataset replay and plan (no nodes)."""

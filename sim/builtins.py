@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 from importlib import resources
 from pathlib import Path
 
@@ -61,8 +62,6 @@ def resolve(name_or_path: str) -> Scenario:
 
 def load(name: str, steps: int | None = None, fuse_every: int | None = None) -> Scenario:
     """Built-in name or JSON file, with ``--steps`` / ``--fuse-every`` overrides (ScenarioError)."""
-    import dataclasses
-
     sc = resolve(name)
     try:
         if fuse_every is not None:

@@ -30,26 +30,15 @@ TICK = 0.025  # [s] common step of the replay clock (the paper's control period)
 MAX_MERGED_DT = 0.1  # [s] longest frame made by merging frames with the same control
 FUSE_EVERY_S = 2.0  # [s] default period of the fusion rounds
 
-# Command latency the replay models [s]. The robots execute commands ~0.18 s late (sim.mrclam_noise),
-# but shifting the controls by 0.18 s did not help the filter: map rotation at 300 s +1.4 +- 1.8 deg,
-# landmark RMSE +0.07 +- 0.14 m (paired, 10 seeds x 5 robots), so the replay keeps the logged times.
+# Command latency the replay models [s]: none, the logged times (the robots' ~0.18 s lag did not
+# help the filter when modelled; docs/design.md section 5).
 CONTROL_DELAY_S = 0.0
 
-# Filter noise for MRCLAM (sigma_g is the angular-rate noise [rad/s] for the unicycle).
-# The per-step control noise is the 1 s-window error measured by sim.mrclam_noise times
-# sqrt(steps per second): the error is strongly time-correlated, so per-step white noise
-# must be this large for the filter to cover one second of drift (docs/design.md). The
-# maximum-likelihood per-row sigmas at the truth (v 0.064 m/s, omega 0.33 rad/s) are larger, but
-# with them the heading collapses onto a wider random value after a landmark-free gap: map
-# rotation at 300 s +7.6 +- 7.6 deg (paired, 31 robot-runs), one map turned 110 deg.  Range noise
-# proportional to range (range_ref 3 m) was neutral (+0.5 +- 2.3 deg), so it stays constant.
-# The filter's chi-square gate and delayed initialisation (Params.gate_chi2 = 1000 against the 9
-# misread barcodes, init_bearing_sd = 0.05 rad, init_wait = 10 s: a landmark first seen while the
-# robot is lost waits for it to find its map) are off here: over seeds 1-10 of the whole run 6
-# (bench/mrclam_table.py, paired) they changed the mean local RMSE by -0.055 m [-0.238, +0.128],
-# the worst robot map 3.05 -> 1.79 m and the largest map rotation by -3.6 deg [-8.3, +1.1], but
-# the fused maps not for the better (mp +0.028 [-0.139, +0.194], gm +0.052 [-0.093, +0.197],
-# robust +0.026 [-0.036, +0.087] m): no significant gain (docs/data.md).
+# Filter noise for MRCLAM: sigma_v [m/s], sigma_g the unicycle's angular-rate noise [rad/s],
+# sigma_r [m], sigma_b [rad] per step. The control noise is the 1 s-window error of
+# sim.mrclam_noise times sqrt(steps per second): that error is strongly time-correlated, so
+# per-step white noise must be this large to cover one second of drift. The gate and the
+# delayed initialisation of ``Params`` stay off. Why these values: docs/design.md section 5.
 MRCLAM_PARAMS = Params(sigma_v=0.06, sigma_g=0.12, sigma_r=0.15, sigma_b=0.03, particles=100)
 
 

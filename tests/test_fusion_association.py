@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.core.fusion.association import (associate, association_scores, gate_threshold,
-                                      mahalanobis2)
+from swarm.core.fusion.association import (Association, associate, association_scores, gate_threshold,
+                                           mahalanobis2)
 from swarm.core.fusion.rules import RULES
 from swarm.core.fusion.types import RobotMap, local_estimates
 
@@ -29,7 +29,7 @@ def robot_map(rng, robot, offset=None, drift=(0.3, 1.0), noise=0.1, seen=0.7, n=
 def test_id_mode_returns_the_maps_unchanged():
     rng = np.random.default_rng(50)
     maps = [robot_map(rng, f"r{c}") for c in range(3)]
-    out, labels = associate(maps, mode="id")
+    out, labels = associate(maps, mode=Association.ID)
     assert all(a is b for a, b in zip(out, maps))
     assert labels == {(m.robot, int(i)): int(i) for m in maps for i in m.ids}
     scores = association_scores(labels)
@@ -41,7 +41,7 @@ def test_id_mode_returns_the_maps_unchanged():
 def test_nn_recovers_the_association_on_a_drifting_grid(seed):
     rng = np.random.default_rng(seed)
     maps = [robot_map(rng, f"robot{c}") for c in range(4)]
-    out, labels = associate(maps, mode="nn")
+    out, labels = associate(maps, mode=Association.NN)
     scores = association_scores(labels)
     assert scores["pairs_true"] > 50
     assert scores["precision"] >= 0.95 and scores["recall"] >= 0.95
@@ -103,3 +103,12 @@ def test_mahalanobis_and_gate():
 def test_unknown_mode_raises():
     with pytest.raises(ValueError):
         associate([], mode="magic")
+
+
+def test_mode_values_mean_the_enum():
+    """The command line's strings name the same modes as the enum (``Association("nn")``)."""
+    rng = np.random.default_rng(55)
+    maps = [robot_map(rng, f"r{c}") for c in range(3)]
+    assert associate(maps, mode="nn")[1] == associate(maps, mode=Association.NN)[1]
+    assert associate(maps)[1] == associate(maps, mode="id")[1]
+    assert associate(maps)[1] != associate(maps, mode=Association.NN)[1]

@@ -86,7 +86,7 @@ def _fetching_node(steps: int, published: int):
     from protocol.messages import SensorFrame
     from sim.world import World
     from sim.builtins import load as load_scenario
-    from swarm.node.config import scenario_robot
+    from swarm.node.robot import scenario_robot
     from swarm.node.robot import RobotNode
 
     sc = load_scenario("paper-square", steps)
@@ -133,7 +133,7 @@ def test_fetch_asks_the_archive_in_chunks_and_stops_where_the_world_is():
 
 def test_a_failing_filter_thread_stops_the_node_and_marks_it_failed(capsys):
     from sim.builtins import load as load_scenario
-    from swarm.node.config import scenario_robot
+    from swarm.node.robot import scenario_robot
     from swarm.node.robot import RobotNode
 
     node = RobotNode(None, scenario_robot(load_scenario("paper-square", 10), 0, 3, "t"))

@@ -15,9 +15,10 @@ import pytest
 from protocol import keys
 from protocol.errors import ProtocolError
 from sim.builtins import load as load_scenario
-from swarm.node.config import scenario_robot
+from swarm.node.config import LOCKSTEP, REALTIME
 from swarm.node.events import WorldProbeReply
 from swarm.node.rejoin import StallWatch
+from swarm.node.robot import scenario_robot
 from swarm.run.simulate import simulate
 from test_resilience_support import assert_local_maps_equal, poll, status_of, up_client, up_lockstep
 
@@ -49,7 +50,7 @@ def test_stall_watch_fires_only_behind_a_pending_gap():
 def test_a_stalled_node_asks_to_rejoin_and_leaves_its_state():
     from swarm.node.robot import RobotNode
 
-    cfg = scenario_robot(load_scenario("paper-square", 120), 0, 5, "t", ("mp",), True, stall_s=2.0)
+    cfg = scenario_robot(load_scenario("paper-square", 120), 0, 5, "t", ("mp",), LOCKSTEP, stall_s=2.0)
     node = RobotNode(None, cfg)
     clock = _Clock()
     node.rejoin.stall = StallWatch(2.0, clock)
@@ -78,7 +79,7 @@ def test_a_stalled_node_asks_to_rejoin_and_leaves_its_state():
 def _lost_world_node(session, stall_s: float = 15.0):
     from swarm.node.robot import RobotNode
 
-    cfg = scenario_robot(load_scenario("paper-square", 120), 0, 5, "tw", ("mp",), False, stall_s=stall_s)
+    cfg = scenario_robot(load_scenario("paper-square", 120), 0, 5, "tw", ("mp",), REALTIME, stall_s=stall_s)
     node = RobotNode(session, cfg)
     node.world.seen, node.world.alive, node.world.lost_at = True, False, 1000.0
     return node

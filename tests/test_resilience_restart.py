@@ -56,12 +56,12 @@ def test_robot_killed_and_resumed_ends_with_the_same_local_map(tmp_path):
 def test_checkpoint_round_trip_restores_filter_and_rng(tmp_path):
     """Unit: snapshot -> atomic write -> read -> restore gives the same filter, rng and records."""
     from swarm.node import checkpoint
-    from swarm.node.config import scenario_robot
-    from swarm.node.robot import RobotNode
+    from swarm.node.config import LOCKSTEP
+    from swarm.node.robot import RobotNode, scenario_robot
     from sim.world import World
 
     sc = load_scenario("paper-square", 120)
-    cfg = scenario_robot(sc, 0, 5, "t", ("mp",), True, state_dir=str(tmp_path))
+    cfg = scenario_robot(sc, 0, 5, "t", ("mp",), LOCKSTEP, state_dir=str(tmp_path))
     a, b = RobotNode(None, cfg), RobotNode(None, cfg)
     world = World(sc, 5)
     frames = [world.advance()["r1"] for _ in range(120)]
@@ -79,6 +79,6 @@ def test_checkpoint_round_trip_restores_filter_and_rng(tmp_path):
     assert np.array_equal(a.core.filter.state.pose, b.core.filter.state.pose)
     assert np.array_equal(a.core.recorder.traj, b.core.recorder.traj)
     assert a.core.recorder.record_steps == b.core.recorder.record_steps
-    other = scenario_robot(sc, 0, 6, "t", ("mp",), True, state_dir=str(tmp_path))
+    other = scenario_robot(sc, 0, 6, "t", ("mp",), LOCKSTEP, state_dir=str(tmp_path))
     with pytest.raises(checkpoint.CheckpointError, match="another run"):
         checkpoint.read(checkpoint.path_for(tmp_path, "r1"), other)

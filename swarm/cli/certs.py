@@ -20,6 +20,11 @@ from __future__ import annotations
 import argparse
 import json
 
+from protocol.keys import BadName
+from sim.builtins import resolve
+from swarm.cli.common import DEFAULT_SWARM
+from swarm.cli.errors import UsageError
+
 DEFAULT_SCENARIO = "paper-square"
 
 
@@ -36,7 +41,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "node names like robot ids (1-32 of [A-Za-z0-9_-]), distinct from the robots and from "
                         "the reserved names world and cli. A router may carry every node's messages "
                         "(docs/multisite.md). Default: one router named `router`")
-    p.add_argument("--swarm", default="cslam", help="swarm the access policy is written for (default cslam)")
+    p.add_argument("--swarm", default=DEFAULT_SWARM,
+                   help=f"swarm the access policy is written for (default {DEFAULT_SWARM})")
     p.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
                    help="extra subject alternative name for every certificate (repeatable)")
     p.add_argument("--force", action="store_true", help="overwrite existing material")
@@ -46,22 +52,17 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def robot_ids(args) -> list[str]:
     """Robot ids from ``--robots`` or the scenario's (UsageError on an empty list)."""
-    from swarm.cli.errors import UsageError
-
     if args.robots is not None:
         ids = [r.strip() for r in args.robots.split(",") if r.strip()]
         if not ids:
             raise UsageError("--robots needs at least one robot id")
         return ids
-    from sim.builtins import resolve
-
     return resolve(args.scenario or DEFAULT_SCENARIO).robot_ids()
 
 
 def router_ids(args) -> list[str]:
     """Router ids from ``--routers`` (default ``["router"]``; UsageError on an empty list)."""
-    from protocol.security import DEFAULT_ROUTERS
-    from swarm.cli.errors import UsageError
+    from protocol.security import DEFAULT_ROUTERS  # noqa: PLC0415  lazy: ~10 ms, `certs` only
 
     if args.routers is None:
         return list(DEFAULT_ROUTERS)
@@ -73,9 +74,7 @@ def router_ids(args) -> list[str]:
 
 def run(args) -> int:
     """Write the material; 0 on success (bad input raises UsageError: exit code 2)."""
-    from protocol.keys import BadName
-    from protocol.security import SecurityError, make_material
-    from swarm.cli.errors import UsageError
+    from protocol.security import SecurityError, make_material  # noqa: PLC0415  lazy: ~10 ms, `certs` only
 
     try:
         manifest = make_material(args.dir, robot_ids(args), swarm=args.swarm, hosts=args.host,

@@ -1,13 +1,22 @@
-"""Flags and parsers that ``simulate``, ``up``, ``world`` and ``robot`` share (one parent parser)."""
+"""Flags and parsers that ``simulate``, ``up``, ``world`` and ``robot`` share (one parent parser), and the
+node commands' stop on SIGTERM/SIGINT."""
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import math
+import signal
+from pathlib import Path
 
+from sim.builtins import builtin_names, load
 from swarm.cli.errors import UsageError
+from swarm.core.faults import Fault, FaultKind
+from swarm.core.feedback import Feedback
+from swarm.core.fusion.rules import RULES
+from swarm.node.config import LOCKSTEP, REALTIME, Pace
 
 PACES = "realtime | <factor> | lockstep"
+DEFAULT_SWARM = "cslam"  # the swarm (key prefix) of every command given no --swarm
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -23,8 +32,6 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 def run_parent() -> argparse.ArgumentParser:
     """The parent parser of every command that runs a scenario or a dataset."""
-    from sim.builtins import builtin_names
-
     p = argparse.ArgumentParser(add_help=False)
     g = p.add_argument_group("run")
     g.add_argument("--scenario", default="paper-square",
@@ -45,12 +52,12 @@ def run_parent() -> argparse.ArgumentParser:
 def add_feedback_arg(p: argparse.ArgumentParser) -> None:
     """``--feedback``: whether robots fold the fused map back into their filters; ``--trust``:
     whether ``robust`` judges the peers."""
-    p.add_argument("--feedback", choices=("off", "ci"), default="off",
+    p.add_argument("--feedback", choices=[f.value for f in Feedback], default=Feedback.OFF.value,
                    help="fold each round's fused map back into the robots' filters by covariance intersection "
-                        "(docs/design.md; off: the paper's rules, cooperation ends at the map)")
+                        "(docs/design.md, feedback; off: the paper's rules, cooperation ends at the map)")
     p.add_argument("--trust", choices=("on", "off"), default="on",
                    help="robust fuses only what peers it trusts vouch for, judging each peer by its whole map "
-                        "(docs/design.md, peer trust); off: robust landmark by landmark. "
+                        "(docs/trust.md); off: robust landmark by landmark. "
                         "The paper's rules never use it")
 
 
@@ -67,21 +74,19 @@ def with_starts(sc, args):
     return dataclasses.replace(sc, known_starts=False) if getattr(args, "unknown_starts", False) else sc
 
 
-def add_swarm_args(p: argparse.ArgumentParser, default_swarm: str | None = "cslam") -> None:
+def add_swarm_args(p: argparse.ArgumentParser, default_swarm: str | None = DEFAULT_SWARM) -> None:
     """``--swarm`` and ``--pace`` of the networked commands."""
     shown = default_swarm or "up<pid>"
     p.add_argument("--swarm", default=default_swarm, help=f"swarm name (key prefix; default: {shown})")
-    p.add_argument("--pace", default="lockstep", help=f"{PACES}")
+    p.add_argument("--pace", default=str(LOCKSTEP), help=f"{PACES}")
 
 
-def parse_pace(text: str):
-    """``lockstep`` -> Pace(None); ``realtime`` -> Pace(1.0); a number -> Pace(factor > 0)."""
-    from swarm.node.config import Pace
-
-    if text == "lockstep":
-        return Pace(None)
-    if text == "realtime":
-        return Pace(1.0)
+def parse_pace(text: str) -> Pace:
+    """``lockstep`` -> LOCKSTEP (Pace(None)); ``realtime`` -> REALTIME (Pace(1.0)); a number -> Pace(factor > 0)."""
+    if text == str(LOCKSTEP):
+        return LOCKSTEP
+    if text == str(REALTIME):
+        return REALTIME
     try:
         factor = float(text)
     except ValueError:
@@ -97,8 +102,6 @@ FAULT_FORMS = "offset:DX,DY, noise:SIGMA, drift:VX,VY or rotate:ANGLE,CX,CY [@FR
 def parse_fault(robot: str, text: str):
     """``offset:DX,DY`` [m], ``noise:SIGMA`` [m], ``drift:VX,VY`` [m/step] or ``rotate:ANGLE,CX,CY``
     [rad, m, m], each with an optional ``@FROM_STEP`` -> ``swarm.core.faults.Fault`` of ``robot``."""
-    from swarm.core.faults import Fault, FaultKind
-
     kind, _, rest = text.partition(":")
     rest, _, start = rest.partition("@")
     try:
@@ -127,8 +130,6 @@ def with_fault(sc, fault):
 
 def parse_dataset(text: str) -> str:
     """The folder of ``--dataset mrclam:DIR`` (UsageError for another kind or a missing folder)."""
-    from pathlib import Path
-
     kind, _, folder = text.partition(":")
     if kind != "mrclam" or not folder:
         raise UsageError(f"--dataset must be mrclam:DIR, got {text!r}")
@@ -152,7 +153,7 @@ def robot_list(text: str | None, dataset: str | None = "given") -> list[str] | N
 
 def fuse_every_s(fuse_every: int | None) -> float:
     """``--fuse-every`` ticks -> seconds (default 2 s = 80 ticks); UsageError below 1."""
-    from sim.dataset_plan import FUSE_EVERY_S, TICK
+    from sim.dataset_plan import FUSE_EVERY_S, TICK  # noqa: PLC0415  lazy: ~10 ms (+ sim.replay), --dataset only
 
     if fuse_every is not None and fuse_every < 1:
         raise UsageError("--fuse-every must be >= 1")
@@ -161,7 +162,7 @@ def fuse_every_s(fuse_every: int | None) -> float:
 
 def dataset_plan(args):
     """The ``sim.dataset_plan.DatasetPlan`` of ``--dataset`` / ``--duration`` / ``--robots`` / ``--fuse-every``."""
-    from sim.dataset_plan import plan
+    from sim.dataset_plan import plan  # noqa: PLC0415  lazy: ~10 ms (+ sim.replay), --dataset only
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError("--duration must be > 0 seconds")
@@ -173,16 +174,12 @@ def dataset_plan(args):
 
 def scenario(args):
     """The scenario of ``--scenario`` / ``--steps`` / ``--fuse-every`` (``--robots`` is dataset-only)."""
-    from sim.builtins import load
-
     robot_list(args.robots, None)
     return with_starts(load(args.scenario, args.steps, args.fuse_every), args)
 
 
 def parse_methods(text: str, single_robot: bool) -> list[str]:
     """Fusion methods from ``--fusion`` (UsageError naming an unknown one, or an empty list)."""
-    from swarm.core.fusion.rules import RULES
-
     if text == "none" or single_robot:
         return []
     if text == "all":
@@ -194,3 +191,9 @@ def parse_methods(text: str, single_robot: bool) -> list[str]:
         if m not in RULES:
             raise UsageError(f"unknown fusion method {m!r} (known: {', '.join(RULES)}, all, none)")
     return methods
+
+
+def on_signals(handler) -> None:
+    """Call ``handler()`` on SIGTERM and SIGINT (a node's clean stop)."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: handler())

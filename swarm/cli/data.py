@@ -12,13 +12,15 @@ import time
 from pathlib import Path
 from typing import Self, TextIO
 
+from sim.mrclam import DatasetError
+from sim.mrclam_fetch import (ARCHIVE_NAME, PUBLIC_BASE_URL, SITE_URL, TIMEOUT_S, FetchError, fetch_run, is_complete,
+                              target_dir)
+
 PLAIN_EVERY_S = 3.0
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register ``data`` and its ``mrclam`` sub-subcommand."""
-    from sim.mrclam_fetch import PUBLIC_BASE_URL, SITE_URL, TIMEOUT_S
-
     p = sub.add_parser("data", help="download a public dataset (UTIAS MRCLAM)",
                        description="Download public datasets into the layout cslam reads.")
     dsub = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
@@ -86,13 +88,8 @@ class DownloadProgress:
 
     def _draw(self, done: int, total: int | None) -> None:
         if self._bar is None:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                DownloadColumn,
-                Progress,
-                TransferSpeedColumn,
-            )
+            from rich.console import Console  # lazy: rich ~0.1 s, only to draw the bar on a terminal
+            from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn  # lazy: rich
 
             self._bar = Progress("[bold]{task.description}", BarColumn(), DownloadColumn(), TransferSpeedColumn(),
                                  console=Console(file=self.stream), transient=True)
@@ -105,16 +102,6 @@ class DownloadProgress:
 
 def run(args) -> int:
     """Fetch the run (``DatasetError`` on any failure: exit code 2) and print where it is."""
-    from sim.mrclam import DatasetError
-    from sim.mrclam_fetch import (
-        ARCHIVE_NAME,
-        SITE_URL,
-        FetchError,
-        fetch_run,
-        is_complete,
-        target_dir,
-    )
-
     target = target_dir(args.dir, args.run_number)  # DatasetError for a run outside 1..9
     use = f"use it with: cslam simulate --dataset mrclam:{target}"
     if is_complete(target) and not args.force:

@@ -7,14 +7,16 @@ import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from sim.builtins import builtin_names, load
+from swarm.cli.common import HelpFormatter, add_feedback_arg, add_unknown_starts_arg, parse_methods, with_starts
+from swarm.cli.errors import UsageError
 from swarm.cli.progress import progress_bar
+from swarm.core.fusion.types import FusionParams
+from swarm.report.files import prepare_dir
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.common import HelpFormatter, add_feedback_arg, add_unknown_starts_arg
-    from sim.builtins import builtin_names
-
     p = sub.add_parser("experiment", help="run a scenario over many seeds and compare fusion rules",
                        description="One scenario over many seeds in parallel worker processes: per-method "
                                    "tables with 95% intervals, paired per-seed comparisons (wins, Wilcoxon p), "
@@ -42,8 +44,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def _collect(sc, methods, seeds, jobs, progress, optimum: bool = False, loop: tuple = ("off", True)) -> list[dict]:
     """Every seed's record (``swarm.report.seeds.run_seed``); loop : (feedback, trust) of the robots."""
-    from swarm.report.seeds import run_seed
-    from swarm.core.fusion.types import FusionParams
+    from swarm.report.seeds import run_seed  # noqa: PLC0415  lazy: scipy.stats and the run, ~1 s
 
     records = []
     ctx = multiprocessing.get_context("spawn")
@@ -58,11 +59,7 @@ def _collect(sc, methods, seeds, jobs, progress, optimum: bool = False, loop: tu
 
 def run(args) -> int:
     """Run every seed, then write records.csv, table.md/.csv, paired.csv, experiment.json, experiment.png."""
-    from swarm.cli.errors import UsageError
-    from swarm.cli.common import parse_methods, with_starts
-    from sim.builtins import load
-    from swarm.report.files import prepare_dir
-    from swarm.report.experiment import write_experiment
+    from swarm.report.experiment import write_experiment  # noqa: PLC0415  lazy: scipy.stats, ~1 s
 
     if args.seeds < 1:
         raise UsageError("--seeds must be >= 1")

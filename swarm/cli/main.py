@@ -15,9 +15,12 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sim.mrclam import DatasetError
+from sim.scenario import ScenarioError
 from swarm.cli import experiment, robot, simulate, status, up, world
 from swarm.cli import certs, data, evaluate, record, replay, router, view
 from swarm.cli.errors import UsageError
+from swarm.report.files import OutputError
 
 COMMANDS = {"simulate": simulate, "experiment": experiment, "up": up, "status": status, "world": world,
             "robot": robot, "certs": certs, "data": data, "record": record, "replay": replay,
@@ -35,10 +38,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def input_errors() -> tuple[type[BaseException], ...]:
     """Exception types that mean bad user input (exit code 2, one line, no traceback)."""
-    from sim.mrclam import DatasetError
-    from sim.scenario import ScenarioError
-    from swarm.report.files import OutputError
-
     return (ScenarioError, DatasetError, OutputError, UsageError)
 
 

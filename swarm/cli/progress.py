@@ -54,14 +54,9 @@ def _isatty(stream) -> bool:
 
 @contextlib.contextmanager
 def _rich_bar(total: int, label: str, stream: TextIO, force: bool) -> Iterator[Callable[[int], None]]:
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TimeRemainingColumn,
-    )
+    from rich.console import Console  # lazy: rich ~0.1 s, only to draw the bar on a terminal
+    from rich.markup import escape  # lazy: rich
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn  # lazy: rich
 
     with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   console=Console(file=stream, force_terminal=force or None), transient=True) as bar:

@@ -7,7 +7,8 @@ Failure handling (see also ``swarm.node.robot``):
   needs it) when the peer hangs (SIGSTOP) or its link is cut. The peer is then listed in
   the status' ``extra.lost``, leaves ``peers_alive``, and its ``peer_map_age_s`` keeps
   growing. Its last map is still fused until ``--peer-ttl`` seconds after it was received
-  (default 10), then it is left out. In lockstep a lost peer is never waited for.
+  (default ``swarm.core.peers.PEER_TTL_S``), then it is left out. In lockstep a lost peer
+  is never waited for.
 - **Restart.** With ``--state-dir`` the robot checkpoints atomically every
   ``--checkpoint-every`` steps and on SIGTERM/SIGINT. ``--resume`` restores the checkpoint,
   asks the world's archive for every frame after it, replays them in order (same rng
@@ -29,16 +30,25 @@ Failure handling (see also ``swarm.node.robot``):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import threading
+
+from protocol.transport import open_session, prepare_process
+from protocol.zruntime import quiet_zenoh
+from swarm.cli.common import (HelpFormatter, add_feedback_arg, add_swarm_args, add_unknown_starts_arg, dataset_plan,
+                              on_signals, parse_fault, parse_methods, parse_pace, run_parent, scenario, with_fault)
+from swarm.cli.errors import UsageError
+from swarm.cli.zenoh_args import add_zenoh_args, options_from_args
+from swarm.core.fusion.association import Association
+from swarm.core.peers import PEER_TTL_S
+from swarm.node.checkpoint import CheckpointError
+from swarm.node.config import MapWire, RobotConfig
+from swarm.node.rejoin import run_rejoining
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.common import HelpFormatter
-    from swarm.cli.common import add_feedback_arg, add_swarm_args, add_unknown_starts_arg, run_parent
-    from swarm.cli.zenoh_args import add_zenoh_args
-
     p = sub.add_parser("robot", parents=[run_parent()], help="run one robot process of a swarm",
                        description="One robot process: FastSLAM 2.0 on the frames the world sends, map "
                                    "exchange and fusion with its peers over Zenoh, status and result queryables.",
@@ -48,23 +58,24 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--publish-every", type=int, default=None,
                    help="steps between map publications between rounds (default: only at rounds)")
     p.add_argument("--fusion", default="mp,tmp", help="comma-separated fusion methods, 'all' or 'none'")
-    p.add_argument("--association", choices=("id", "nn"), default="id", help="cross-robot landmark association")
+    p.add_argument("--association", choices=[a.value for a in Association], default=Association.ID.value,
+                   help="cross-robot landmark association")
     add_feedback_arg(p)
     add_unknown_starts_arg(p)
-    p.add_argument("--map-wire", choices=("summary", "compact"), default="summary",
+    p.add_argument("--map-wire", choices=[w.value for w in MapWire], default=MapWire.SUMMARY.value,
                    help="compact: distinct particle positions once and deltas on the last full map "
                         "(~90 instead of ~830 bytes per landmark; protocol/delta.py)")
-    p.add_argument("--wait-peers", type=float, default=10.0,
+    p.add_argument("--wait-peers", type=float, default=RobotConfig.wait_peers_s,
                    help="lockstep: seconds a fusion round waits for the peers' maps")
-    p.add_argument("--peer-ttl", type=float, default=10.0,
+    p.add_argument("--peer-ttl", type=float, default=PEER_TTL_S,
                    help="seconds a lost peer's last map is still fused after it was received")
     p.add_argument("--state-dir", default=None, help="directory of this robot's checkpoints (none: no checkpoints)")
-    p.add_argument("--checkpoint-every", type=int, default=100,
+    p.add_argument("--checkpoint-every", type=int, default=RobotConfig.checkpoint_every,
                    help="steps between checkpoints with --state-dir (0: only on SIGTERM)")
     p.add_argument("--resume", action="store_true", help="restore the checkpoint in --state-dir and catch up")
-    p.add_argument("--world-timeout", type=float, default=600.0,
+    p.add_argument("--world-timeout", type=float, default=RobotConfig.world_timeout_s,
                    help="seconds to wait for a lost world before exiting 1")
-    p.add_argument("--stall-timeout", type=float, default=15.0,
+    p.add_argument("--stall-timeout", type=float, default=RobotConfig.stall_s,
                    help="seconds stuck behind missing frames the archive does not send before the robot "
                         "rejoins on a new Zenoh session, keeping its state (0: never)")
     p.add_argument("--fault", default=None, metavar="SPEC",
@@ -78,12 +89,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def config_from_args(args):
     """The RobotConfig of the command line (UsageError / ScenarioError on bad input)."""
-    import dataclasses
-
-    from swarm.cli.common import dataset_plan, parse_fault, parse_methods, parse_pace, scenario, with_fault
-    from swarm.cli.errors import UsageError
-    from swarm.node.config import MapWire, RobotConfig
-    from swarm.run.setup import dataset_core, scenario_core
+    from swarm.run.setup import dataset_core, scenario_core  # noqa: PLC0415  lazy: the core, ~70 ms, `robot` only
 
     pace = parse_pace(args.pace)
     p = dataset_plan(args) if args.dataset is not None else None
@@ -110,7 +116,7 @@ def config_from_args(args):
         core = scenario_core(sc, i, args.seed, methods, association=args.association,
                              publish_every=args.publish_every or 0, peer_ttl_s=args.peer_ttl, feedback=args.feedback,
                              trust=args.trust == "on")
-    return RobotConfig(core, sc, args.swarm, pace.lockstep, wait_peers_s=args.wait_peers,
+    return RobotConfig(core, sc, args.swarm, pace, wait_peers_s=args.wait_peers,
                        state_dir=args.state_dir, checkpoint_every=args.checkpoint_every, resume=args.resume,
                        world_timeout_s=args.world_timeout, stall_s=args.stall_timeout,
                        map_wire=MapWire(args.map_wire))
@@ -118,14 +124,7 @@ def config_from_args(args):
 
 def run(args) -> int:
     """Open the session and run the robot until the world leaves after the last step."""
-    from protocol.transport import open_session, prepare_process
-    from swarm.cli.zenoh_args import options_from_args
-    from protocol.zruntime import quiet_zenoh
-    from swarm.cli.errors import UsageError
-    from swarm.cli.world import _on_signals
-    from swarm.node.checkpoint import CheckpointError
-    from swarm.node.rejoin import run_rejoining
-    from swarm.node.robot import RobotNode
+    from swarm.node.robot import RobotNode  # noqa: PLC0415  lazy: the robot node and its core, ~150 ms
 
     cfg = config_from_args(args)
     quiet_zenoh()
@@ -139,9 +138,9 @@ def run(args) -> int:
 
     term = threading.Event()
 
-    def on_signals(node) -> None:
-        _on_signals(lambda: (term.set(), node.stop.set()))
+    def stop_on_signals(node) -> None:
+        on_signals(lambda: (term.set(), node.stop.set()))
 
-    return run_rejoining(lambda: open_session(options_from_args(args)), make_node, on_signals,
+    return run_rejoining(lambda: open_session(options_from_args(args)), make_node, stop_on_signals,
                          lambda text: print(f"cslam robot {cfg.robot}: {text}", file=sys.stderr, flush=True),
                          terminated=term.is_set)

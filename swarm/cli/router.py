@@ -17,12 +17,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+from protocol.keys import BadName
+from protocol.transport import open_session, prepare_process
+from protocol.zruntime import quiet_zenoh
+from swarm.cli.common import DEFAULT_SWARM, HelpFormatter, on_signals
+from swarm.cli.errors import UsageError
+from swarm.cli.zenoh_args import add_zenoh_args, options_from_args
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.common import HelpFormatter
-    from swarm.cli.zenoh_args import add_zenoh_args
-
     p = sub.add_parser("router", help="run a site's Zenoh router (multi-site swarms)",
                        description="A site's Zenoh router: the site's robots connect to it, it connects to "
                                    "the other sites' routers and routes between them (docs/multisite.md).",
@@ -30,7 +34,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--id", default="router",
                    help="router id: the site's name, 1-32 of [A-Za-z0-9_-]; with --secure DIR also the node "
                         "whose key material it uses (one of `cslam certs DIR --routers ...`)")
-    p.add_argument("--swarm", default="cslam", help="swarm name (key prefix)")
+    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name (key prefix)")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -41,9 +45,7 @@ def options(args):
 
     UsageError if ``--secure DIR`` holds no router of that id.
     """
-    from protocol.security import SecurityError, check_router
-    from swarm.cli.errors import UsageError
-    from swarm.cli.zenoh_args import options_from_args
+    from protocol.security import SecurityError, check_router  # noqa: PLC0415  lazy: ~10 ms, `router` only
 
     if args.mode not in (None, "router"):
         raise UsageError(f"cslam router runs in zenoh router mode, not --mode {args.mode}")
@@ -57,12 +59,7 @@ def options(args):
 
 def run(args) -> int:
     """Open the router session and serve until SIGTERM/SIGINT; 0 on a clean stop."""
-    from protocol.keys import BadName
-    from protocol.transport import open_session, prepare_process
-    from protocol.zruntime import quiet_zenoh
-    from swarm.cli.errors import UsageError
-    from swarm.cli.world import _on_signals
-    from swarm.node.router import RouterConfig, RouterNode
+    from swarm.node.router import RouterConfig, RouterNode  # noqa: PLC0415  lazy: ~10 ms, `router` only
 
     try:
         cfg = RouterConfig(args.id, args.swarm)
@@ -73,5 +70,5 @@ def run(args) -> int:
     prepare_process()
     with open_session(opts) as session:
         node = RouterNode(session, cfg)
-        _on_signals(node.stop.set)
+        on_signals(node.stop.set)
         return node.run()

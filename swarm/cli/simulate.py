@@ -4,13 +4,16 @@ from __future__ import annotations
 import argparse
 import time
 
+from swarm.cli.common import (HelpFormatter, add_feedback_arg, add_unknown_starts_arg, dataset_plan, parse_methods,
+                              run_parent, scenario)
 from swarm.cli.progress import progress_bar
+from swarm.core.fusion.association import Association
+from swarm.report.files import prepare_dir
+from swarm.report.table import print_summary
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.common import HelpFormatter, add_feedback_arg, add_unknown_starts_arg, run_parent
-
     p = sub.add_parser("simulate", parents=[run_parent()],
                        help="run a scenario in one process and write metrics, trajectories, plots",
                        description="The whole run in one process (the world, one robot core per robot, "
@@ -19,7 +22,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/simulate", help="output directory")
     p.add_argument("--fusion", default="all",
                    help="comma-separated fusion methods (mp,tmp,mean,best,gm,robust), 'all' or 'none'")
-    p.add_argument("--association", choices=("id", "nn"), default="id", help="cross-robot landmark association")
+    p.add_argument("--association", choices=[a.value for a in Association], default=Association.ID.value,
+                   help="cross-robot landmark association")
     add_feedback_arg(p)
     add_unknown_starts_arg(p)
     p.add_argument("--optimum", action="store_true",
@@ -34,12 +38,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     """Run the simulation and write DIR/metrics.json, TUM trajectories, CSV maps and plots."""
-    from swarm.cli.common import dataset_plan, parse_methods, scenario
-    from swarm.report.files import prepare_dir
-    from swarm.report.summary import build_metrics
-    from swarm.report.table import print_summary
-    from swarm.report.write import write_outputs
-    from swarm.run.simulate import simulate
+    from swarm.report.summary import build_metrics  # noqa: PLC0415  lazy: the report, ~0.1 s, `simulate` only
+    from swarm.report.write import write_outputs  # noqa: PLC0415  lazy: as build_metrics
+    from swarm.run.simulate import simulate  # noqa: PLC0415  lazy: the in-process run, ~0.1 s
 
     p = dataset_plan(args) if args.dataset is not None else None
     sc = p.scenario if p is not None else scenario(args)
@@ -61,7 +62,7 @@ def run(args) -> int:
 
 def _optimum(args, sc, p) -> dict | None:
     """The optimum blocks when ``--optimum`` asks for them (``p``: the dataset plan or None)."""
-    from swarm.report.summary import dataset_optimum, scenario_optimum
+    from swarm.report.summary import dataset_optimum, scenario_optimum  # noqa: PLC0415  lazy: as ``run``
 
     if not args.optimum:
         return None
@@ -70,7 +71,7 @@ def _optimum(args, sc, p) -> dict | None:
 
 def run_dataset(args, p, methods: list[str]):
     """Replay the dataset plan ``p`` (``sim.dataset_plan.DatasetPlan``); returns the RunResult."""
-    from swarm.run.dataset import replay_plan
+    from swarm.run.dataset import replay_plan  # noqa: PLC0415  lazy: as ``run``
 
     with progress_bar(100, f"replay {p.folder}", args.progress) as update:
         return replay_plan(p, methods, seed=args.seed, progress=update, feedback=args.feedback,

@@ -30,7 +30,16 @@ import json
 import sys
 import time
 
-DEFAULT_SWARM = "cslam"  # the default of `cslam world` / `cslam robot` (swarm.node.config)
+from protocol import keys
+from protocol.transport import ErrorCause, TransportError, check_endpoint, open_session
+from protocol.zruntime import quiet_zenoh
+from swarm.cli.common import DEFAULT_SWARM
+from swarm.cli.errors import UsageError
+from swarm.cli.status_collect import Collected, collect
+from swarm.cli.status_view import console, print_table, render, report
+from swarm.cli.zenoh_args import add_zenoh_args, options_from_args
+from swarm.node import registry
+
 DEFAULT_TIMEOUT_S = 2.0
 OPEN_TIMEOUT_MS = 500  # per endpoint, client mode
 EXIT_INCOMPLETE = 3
@@ -38,8 +47,6 @@ EXIT_INCOMPLETE = 3
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.zenoh_args import add_zenoh_args
-
     p = sub.add_parser("status", help="query a running swarm: every robot's and the world's status")
     p.add_argument("--swarm", default=None,
                    help=f"swarm name (key prefix; default: the one `cslam up` runs here, else {DEFAULT_SWARM})")
@@ -58,9 +65,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def resolve_swarm(args) -> None:
     """Fill ``args.swarm`` (and, from the registry, ``connect``/``secure``) as the module docstring says."""
-    from swarm.cli.errors import UsageError
-    from swarm.node import registry
-
     explicit = bool(args.connect) or args.mode is not None or args.zenoh_config is not None
     if explicit:
         if args.swarm is None:
@@ -85,10 +89,6 @@ def resolve_swarm(args) -> None:
 
 def _session_options(args) -> list:
     """The ZenohOptions to try in order (client: one per endpoint); UsageError on bad input."""
-    from protocol.transport import TransportError, check_endpoint
-    from swarm.cli.errors import UsageError
-    from swarm.cli.zenoh_args import options_from_args
-
     try:
         opts = options_from_args(args)
         for ep in opts.connect:
@@ -107,9 +107,6 @@ def _open_first(candidates: list, note):
     """Open the first session that works; returns (context manager, session, opts) or None.
 
     An endpoint that cannot be reached is noted and skipped; bad input raises UsageError."""
-    from protocol.transport import ErrorCause, TransportError, open_session
-    from swarm.cli.errors import UsageError
-
     for opts in candidates:
         cm = open_session(opts)
         try:
@@ -127,9 +124,6 @@ def _open_first(candidates: list, note):
 
 
 def _check(args) -> None:
-    from protocol import keys
-    from swarm.cli.errors import UsageError
-
     try:
         keys.check_name(args.swarm, "swarm")
     except keys.BadName as exc:
@@ -146,8 +140,6 @@ def _note(msg: str) -> None:
 
 def run(args) -> int:
     """Query the swarm, print a table or one JSON object; 0 complete, 3 incomplete, 1 nothing."""
-    from protocol.zruntime import quiet_zenoh
-
     quiet_zenoh()  # before any session: Zenoh's logging must never reach stdout
     resolve_swarm(args)
     _check(args)
@@ -166,14 +158,10 @@ def run(args) -> int:
 
 
 def _empty():
-    from swarm.cli.status_collect import Collected
-
     return Collected()
 
 
 def _ask(args, session, opts, t0: float):
-    from swarm.cli.status_collect import collect
-
     out = collect(session, args.swarm, max(0.05, args.timeout - (time.monotonic() - t0)))
     out.endpoint = opts.connect[0] if opts.mode == "client" and opts.connect else None
     return out
@@ -181,8 +169,6 @@ def _ask(args, session, opts, t0: float):
 
 def _finish(args, out, took: float) -> int:
     """Print the answer; the exit code (0 complete, 3 incomplete, 1 nothing answered)."""
-    from swarm.cli.status_view import print_table, report
-
     if out.skipped:
         _note(f"skipped {out.skipped} status repl{'y' if out.skipped == 1 else 'ies'} that failed to decode "
               "or did not match their key")
@@ -205,10 +191,7 @@ def _finish(args, out, took: float) -> int:
 
 def _watch(args, session) -> int:
     """Redraw the table in place every ``--interval`` s on one session until Ctrl-C (exit 0)."""
-    from rich.live import Live
-
-    from swarm.cli.status_collect import collect
-    from swarm.cli.status_view import console, render, report
+    from rich.live import Live  # lazy: rich ~0.1 s, only for --watch
 
     with Live(console=console(), auto_refresh=False, transient=False) as live:
         try:

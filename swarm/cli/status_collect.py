@@ -20,6 +20,13 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import zenoh
+
+from protocol import keys
+from protocol.codec import decode
+from protocol.errors import ProtocolError
+from protocol.messages import Status
+
 _RETRY_PAUSE_S = 0.05  # before asking again when the queries ended without every expected node
 _RETRY_PAUSE_MAX_S = 0.2  # the pause doubles up to this while the same nodes stay missing
 WORLD = "world"
@@ -93,10 +100,6 @@ class Collected:
 
 def collect(session, swarm: str, timeout_s: float) -> Collected:
     """Ask ``session`` for liveliness and Status; stop when complete or at the deadline."""
-    import zenoh
-
-    from protocol import keys
-
     out = Collected()
     events: queue.Queue = queue.Queue()
     deadline = time.monotonic() + timeout_s
@@ -153,8 +156,6 @@ def _unpack(reply) -> tuple[str | None, bytes | None]:
 
 
 def _take_token(out: Collected, swarm: str, tag: str, key: str | None, _payload) -> None:
-    from protocol import keys
-
     if key is None:
         return
     if tag == "world_token":
@@ -167,11 +168,6 @@ def _take_token(out: Collected, swarm: str, tag: str, key: str | None, _payload)
 
 
 def _take_status(out: Collected, swarm: str, key: str | None, payload: bytes | None) -> None:
-    from protocol import keys
-    from protocol.codec import decode
-    from protocol.errors import ProtocolError
-    from protocol.messages import Status
-
     if key is None:
         out.errors += 1
         return

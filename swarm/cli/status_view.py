@@ -122,9 +122,9 @@ def _state_cell(r: dict) -> str:
 
 def render(doc: dict, swarm: str, took_s: float):
     """The header line and the robot table of a status document, as one rich renderable."""
-    from rich.console import Group
-    from rich.table import Table
-    from rich.text import Text
+    from rich.console import Group  # lazy: rich ~0.1 s, not for --json
+    from rich.table import Table  # lazy: rich
+    from rich.text import Text  # lazy: rich
 
     w, missing = doc["world"], doc.get("missing", [])
     if w is not None:
@@ -161,7 +161,7 @@ def _alive_cell(r: dict) -> str:
 
 def console():
     """A rich Console for the table (wide when piped: rich would squeeze it into 80 columns)."""
-    from rich.console import Console
+    from rich.console import Console  # lazy: rich ~0.1 s, not for --json
 
     c = Console()
     return c if c.is_terminal else Console(width=max(c.width, 160))

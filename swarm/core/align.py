@@ -193,7 +193,7 @@ def d2_pairs(za: np.ndarray, sa: np.ndarray, zb: np.ndarray, sb: np.ndarray) -> 
 
 def assign(cost: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Optimal one-to-one assignment (rows, cols) among the entries <= threshold of cost (R, C)."""
-    from scipy.optimize import linear_sum_assignment  # here: scipy.optimize is slow to import
+    from scipy.optimize import linear_sum_assignment  # lazy: scipy.optimize ~0.45 s, not at cslam start-up
 
     if cost.size == 0:
         return np.zeros(0, dtype=int), np.zeros(0, dtype=int)

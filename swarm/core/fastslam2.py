@@ -25,7 +25,7 @@ def predict(ps: ParticleSet, u: np.ndarray, dt: float, motion: MotionModel, Q: n
     unicycle run compiled (``kernel.predict_bicycle`` / ``predict_unicycle``, the equations of
     ``swarm.core.motion``); any other ``MotionModel`` through its own ``move`` / ``linearise``.
     """
-    from swarm.core import kernel  # numba loads with the first step, not with every cslam command
+    from swarm.core import kernel  # noqa: PLC0415  lazy: numba ~0.4 s loads with the first step, not at start-up
 
     Q = np.ascontiguousarray(Q, dtype=float)
     if type(motion) is BicycleModel:
@@ -113,7 +113,7 @@ def observe(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, step: int, R: np.nd
     """
     if len(ids) == 0:
         return ps
-    from swarm.core import kernel  # numba: see ``predict``
+    from swarm.core import kernel  # noqa: PLC0415  lazy: numba, see ``predict``
 
     ids = np.ascontiguousarray(ids, dtype=np.int64)
     ps = ensure_capacity(ps, int(ids.max()) + 1)

@@ -94,6 +94,6 @@ def neff(ps: ParticleSet) -> float:
 def stratified_indices(w: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Stratified resampling: keep (N,) int64 for normalised weights w (N,) and u (N,) on [0, 1)
     (``swarm.core.kernel_algebra.stratified_indices``, compiled; numba loads on the first call)."""
-    from swarm.core.kernel_algebra import stratified_indices as compiled
+    from swarm.core.kernel_algebra import stratified_indices as compiled  # noqa: PLC0415  lazy: numba ~0.4 s, not at cslam start-up
 
     return compiled(np.ascontiguousarray(w, dtype=float), np.ascontiguousarray(u, dtype=float))

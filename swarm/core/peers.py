@@ -7,6 +7,9 @@ from typing import NamedTuple
 
 from swarm.core.fusion.types import RobotMap
 
+PEER_TTL_S = 10.0  # default: a lost peer's last map is still fused this long after it was received [s]
+
+
 class Stamped(NamedTuple):
     """A peer's summary and the step it is of."""
 

@@ -29,7 +29,7 @@ from swarm.core.fusion.trust import PeerTrust, TrustEvent, TrustParams, is_trust
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.params import Params
-from swarm.core.peers import PeerMaps, Stamped
+from swarm.core.peers import PEER_TTL_S, PeerMaps, Stamped
 from swarm.core.record import Recorder
 from swarm.core.schedule import RoundSchedule
 
@@ -73,7 +73,7 @@ class CoreConfig:
     motion: Motion = Motion.BICYCLE
     capacity: int = 0
     n_robots: int = 1
-    peer_ttl_s: float = 10.0
+    peer_ttl_s: float = PEER_TTL_S
     feedback: Feedback = Feedback.OFF
     trust: TrustParams | None = field(default_factory=TrustParams)  # None: robust without peer trust
     known_starts: bool = True

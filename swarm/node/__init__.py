@@ -1,6 +1,9 @@
-"""The swarm service's robot node: thin Zenoh plumbing around the robot core (docs/design.md section 2).
+"""The swarm's processes: thin Zenoh plumbing around the robot core (docs/design.md sections 2-3).
 
-``config`` (scenario/flags -> NodeConfig), ``state`` (frame sequencing, peer maps; pure),
-``record`` (what the end-of-run collection needs), ``fusion`` (the fusion thread),
-``robot`` (sessions, subscribers, threads), ``launch`` / ``collect`` (``cslam up``).
+``config`` (RobotConfig, WorldConfig, Pace, MapWire; light, read by the command line),
+``events`` (typed events of the Zenoh callbacks), the robot (``robot`` and its parts
+``link``, ``frames``, ``fusion``, ``inbox``, ``rejoin``, ``checkpoint``), the world
+(``world``, ``world_queries``), ``router``, and ``cslam up`` (``launch``, ``upwatch``,
+``upresult``, ``collect``); recording, replay and viewing (``recorder``, ``replay``,
+``evaluate``, ``mcap_*``, ``viewer*``).
 """

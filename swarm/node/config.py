@@ -1,12 +1,19 @@
-"""What a robot process runs: its core's configuration plus the node's own policies."""
+"""What the node processes run: a robot's core configuration plus the node's own policies, and the world's.
+
+Light on purpose (dataclasses and enums; the core's and the world's types only as annotations):
+every ``cslam`` start-up builds the command line, which takes its flags' defaults and choices
+from here (``RobotConfig.wait_peers_s``, ``[w.value for w in MapWire]``, ...), so each default
+is written once. ``swarm.node.robot.scenario_robot`` builds a RobotConfig from a scenario.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import TYPE_CHECKING
 
-from sim.scenario import Scenario
-from swarm.core.robot import CoreConfig
-from swarm.run.setup import scenario_core
+if TYPE_CHECKING:
+    from sim.scenario import Scenario
+    from swarm.core.robot import CoreConfig
 
 
 @dataclass(frozen=True)
@@ -25,6 +32,7 @@ class Pace:
 
 
 LOCKSTEP = Pace(None)
+REALTIME = Pace(1.0)
 
 
 class MapWire(str, Enum):
@@ -38,14 +46,15 @@ class MapWire(str, Enum):
 class RobotConfig:
     """One robot node: its core (``swarm.run.setup``) and how the node runs it.
 
-    scenario : the run's scenario (dataset robots: steps = their frame count). lockstep :
-    the world waits for StepDone and fusion waits (at most wait_peers_s [s]) for peers' maps.
+    scenario : the run's scenario (dataset robots: steps = their frame count). pace : in
+    lockstep the world waits for StepDone and fusion waits (at most wait_peers_s [s]) for
+    peers' maps. checkpoint_every [steps, 0: only on SIGTERM]; world_timeout_s, stall_s [s].
     """
 
     core: CoreConfig
     scenario: Scenario
     swarm: str
-    lockstep: bool
+    pace: Pace
     wait_peers_s: float = 10.0
     state_dir: str | None = None
     checkpoint_every: int = 100
@@ -53,6 +62,10 @@ class RobotConfig:
     world_timeout_s: float = 600.0
     stall_s: float = 15.0  # stuck this long behind a gap the archive does not fill: rejoin (0: never)
     map_wire: MapWire = MapWire.SUMMARY
+
+    @property
+    def lockstep(self) -> bool:
+        return self.pace.lockstep
 
     @property
     def robot(self) -> str:
@@ -76,7 +89,23 @@ class RobotConfig:
         return self.core.schedule.frames
 
 
-def scenario_robot(sc: Scenario, index: int, seed: int, swarm: str, methods: tuple[str, ...] = (),
-                   lockstep: bool = False, **node) -> RobotConfig:
-    """The RobotConfig of robot ``index`` of scenario ``sc`` (``node``: RobotConfig's own fields)."""
-    return RobotConfig(scenario_core(sc, index, seed, methods), sc, swarm, lockstep, **node)
+@dataclass(frozen=True)
+class WorldConfig:
+    """The world node (``swarm.node.world``): its run, its pace, and how long it waits [s].
+
+    wait_robots_s : for every robot at the start; step_timeout_s : lockstep, for a step's
+    StepDones; linger_s : serving truth and archive after the last step; resume_wait_s :
+    ``resume``, for the live robots' statuses. source : a stepping source instead of
+    ``sim.world.World`` (``sim.dataset_world.DatasetWorld``), or None.
+    """
+
+    scenario: Scenario
+    seed: int
+    swarm: str
+    pace: Pace = LOCKSTEP
+    wait_robots_s: float = 30.0
+    step_timeout_s: float = 60.0
+    linger_s: float = 10.0
+    resume: bool = False
+    resume_wait_s: float = 10.0
+    source: object | None = None

@@ -14,7 +14,13 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.codec import decode
+from protocol.errors import ProtocolError
+from swarm.node.collect import run_result as collect_run_result
 from swarm.node.mcap_record import Kind, Origin, read_entries, read_metadata, span_s
+from swarm.report.summary import build_metrics
+from swarm.report.write import write_outputs
+from swarm.run.result import dataset_result
 
 
 class RecordingError(ValueError):
@@ -48,9 +54,6 @@ def _newer(old, new) -> bool:
 
 def load(path: str | Path) -> Recorded:
     """Read the result, truth-log and world-status replies and the metadata of a recording."""
-    from protocol.codec import decode
-    from protocol.errors import ProtocolError
-
     out = Recorded(meta=read_metadata(path), wall_s=span_s(path))
     for e in read_entries(path, {Origin.REPLY}, {Kind.RESULT, Kind.TRUTH_LOG, Kind.STATUS}, log_time_order=False):
         try:
@@ -92,21 +95,14 @@ def fit_scenario(sc, rec: Recorded, fault_of=None, fit_steps: bool = True):
 
 def run_result(rec: Recorded, sc, seed: int, plan=None):
     """The RunResult of the recorded run (``plan``: ``sim.dataset_plan.DatasetPlan`` of a dataset run)."""
-    from swarm.node.collect import run_result as collect_run_result
-
     res = collect_run_result(sc, seed, rec.results, rec.truth, rec.methods())
     if plan is not None:
-        from swarm.run.result import dataset_result
-
         res = dataset_result(plan, res)
     return res
 
 
 def evaluate(rec: Recorded, sc, seed: int, out: Path, plots: bool = True, plan=None) -> tuple[dict, list[Path]]:
     """Write metrics.json and the other outputs of the recorded run into ``out``; (metrics, files written)."""
-    from swarm.report.summary import build_metrics
-    from swarm.report.write import write_outputs
-
     res = run_result(rec, sc, seed, plan)
     metrics = build_metrics(res, rec.wall_s)
     return metrics, write_outputs(res, metrics, out, plots=plots)

@@ -1,4 +1,8 @@
-"""Typed events the robot node's Zenoh callbacks hand to its main thread (they only enqueue)."""
+"""Typed events the nodes' Zenoh callbacks hand to their main threads (they only enqueue).
+
+The robot node's: ``Event``; the world node's: ``WorldEvent`` (its main loop) and
+``WorldQueryIn`` (its two service threads, ``swarm.node.world_queries``).
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,7 +35,7 @@ class GraphIn:
 
 @dataclass(frozen=True)
 class PeerToken:
-    """A robot's liveliness token appeared (alive) or went."""
+    """A robot's liveliness token appeared (alive) or went (robot node: a peer's; world: any robot's)."""
 
     key: str
     alive: bool
@@ -60,3 +64,37 @@ class QueryIn:
 
 
 Event = PeerMapIn | GraphIn | PeerToken | WorldToken | WorldProbeReply | QueryIn
+
+
+@dataclass(frozen=True)
+class StepDoneIn:
+    """A StepDone sample of a robot, for the world (not yet decoded)."""
+
+    key: str
+    payload: bytes
+
+
+WorldEvent = PeerToken | StepDoneIn
+
+
+class WorldQuery(Enum):
+    """The world's queryables."""
+
+    ARCHIVE = "archive"  # a robot's frames for a step span
+    TRUTH = "truth"  # the ground truth of the current step
+    STATUS = "status"
+    LOG = "log"  # the truth log (trajectories so far)
+
+    @property
+    def on_status_thread(self) -> bool:
+        """Answered by the status thread (never behind the archive), else by the archive thread."""
+        return self in (WorldQuery.STATUS, WorldQuery.TRUTH)
+
+
+@dataclass(frozen=True)
+class WorldQueryIn:
+    """A query on one of the world's queryables; robot : the archive's robot (None for the others)."""
+
+    kind: WorldQuery
+    robot: str | None
+    query: object

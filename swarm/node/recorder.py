@@ -18,12 +18,20 @@ Zenoh callbacks only enqueue; this thread writes.
 """
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
 from dataclasses import dataclass, field
 
+import zenoh
+
+from protocol import keys
+from protocol.delta import MapDecoder
+from protocol.errors import ProtocolError
+from protocol.results import result_all, truth_log
 from swarm.node.mcap_record import Kind, Origin, RecordingWriter, classify
+from swarm.node.mcap_views import SCHEMA_BYTES, views_of
 from swarm.node.recorder_collect import EndOfRun, decode_or_none as _decode, log as _log, origin_of as _origin_of
 
 
@@ -74,25 +82,19 @@ class RunRecorder(EndOfRun):
         self.in_flight: set[str] = set()
         self.replies: dict[str, tuple] = {}  # "result/<robot>" | "truthlog" -> (msg, key, payload, times...)
         self.next = {"world": 0.0, "status": 0.0, "collect": 0.0}
-        from protocol.delta import MapDecoder
-
         self.maps = MapDecoder()  # robots' full MapUpdates: their deltas' bases, for the views
 
     # ---------------------------------------------------------------- Zenoh side (enqueue only)
 
-    def _declare(self) -> list:
-        import zenoh
-
+    def _declare(self, declared: contextlib.ExitStack) -> None:
+        """The swarm's samples and its liveliness tokens, each subscriber undeclared by ``declared``."""
         sw, q, cq = self.cfg.swarm, self.q, self.cq
-        sub = self.session.declare_subscriber(f"cslam/{sw}/**", lambda s: q.put(
-            ("sample", str(s.key_expr), s.payload.to_bytes(), time.time_ns(), *_origin_of(s))))
-        live = self.session.liveliness().declare_subscriber(f"cslam/{sw}/alive/**", lambda s: cq.put(
-            ("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
-        return [sub, live]
+        declared.callback(self.session.declare_subscriber(f"cslam/{sw}/**", lambda s: q.put(
+            ("sample", str(s.key_expr), s.payload.to_bytes(), time.time_ns(), *_origin_of(s)))).undeclare)
+        declared.callback(self.session.liveliness().declare_subscriber(f"cslam/{sw}/alive/**", lambda s: cq.put(
+            ("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True).undeclare)
 
     def _ask(self, tag: str, key: str, timeout: float = 2.0) -> None:
-        import zenoh
-
         def on_reply(r) -> None:
             ok = r.ok
             self.cq.put(("reply", tag, None, None, time.time_ns(), None, None) if ok is None else
@@ -105,20 +107,20 @@ class RunRecorder(EndOfRun):
     # ---------------------------------------------------------------- main thread
 
     def run(self) -> RecordSummary:
-        """Record until the end of the run (see the module docstring); returns the summary."""
+        """Record until the end of the run (see the module docstring); returns the summary.
+
+        The subscribers live in one ``ExitStack``: on the way out they are undeclared (in
+        reverse order), then what they queued is written (``_drain``)."""
         t0 = time.monotonic()
-        decl = self._declare()
-        _log(f"recording swarm {self.cfg.swarm} to {self.writer.path}")
-        try:
+        with contextlib.ExitStack() as declared:
+            declared.callback(self._drain)
+            self._declare(declared)
+            _log(f"recording swarm {self.cfg.swarm} to {self.writer.path}")
             while not self.stop.is_set() and not self._over(time.monotonic(), t0):
                 self._step()
                 self._tick(time.monotonic())
             if not self.collected and (self.world_seen or self.writer.messages):
                 self._final_collect()  # (nothing of the swarm ever seen: nobody to ask)
-        finally:
-            for d in reversed(decl):
-                d.undeclare()
-            self._drain()
         return RecordSummary(self.writer.messages, self.writer.payload_bytes, self.collected,
                              sorted(k.split("/", 1)[1] for k in self.replies if k.startswith("result/")),
                              time.monotonic() - t0)
@@ -153,9 +155,6 @@ class RunRecorder(EndOfRun):
         return self.world_gone_at is not None and now - self.world_gone_at > self.cfg.drain_s
 
     def _tick(self, now: float) -> None:
-        from protocol import keys
-        from protocol.results import result_all, truth_log
-
         sw = self.cfg.swarm
         if now >= self.next["world"] and "world" not in self.in_flight:
             self.next["world"] = now + self.cfg.world_poll_s
@@ -198,8 +197,6 @@ class RunRecorder(EndOfRun):
             if info.kind is Kind.FRAMES:
                 self._frame(msg)
             elif (msg := self._as_summary(msg)) is not None:
-                from swarm.node.mcap_views import SCHEMA_BYTES, views_of
-
                 for topic, schema, obj in views_of(msg, recv_ns):
                     self.writer.view(topic, schema, SCHEMA_BYTES[schema], obj, recv_ns)
 
@@ -207,8 +204,6 @@ class RunRecorder(EndOfRun):
         """``msg``, or for a MapUpdate the MapSummary it stands for (None: its base is not held)."""
         if msg.kind != "map_update":
             return msg
-        from protocol.errors import ProtocolError
-
         try:
             return self.maps.take(msg)
         except ProtocolError:
@@ -221,8 +216,6 @@ class RunRecorder(EndOfRun):
             self.finishing = True
 
     def _alive(self, key: str, put: bool, recv_ns: int) -> None:
-        from protocol import keys
-
         self.writer.liveliness(key, put, recv_ns)
         if key == keys.world_alive(self.cfg.swarm):
             self.world_seen = self.world_seen or put

@@ -10,6 +10,10 @@ from __future__ import annotations
 import sys
 import time
 
+from protocol import keys
+from protocol.codec import decode
+from protocol.errors import ProtocolError
+from protocol.results import result_all, truth_log
 from swarm.node.mcap_record import Origin
 
 
@@ -29,9 +33,6 @@ def origin_of(sample) -> tuple[int | None, str | None]:
 
 def decode_or_none(payload: bytes):
     """The decoded message, or None if ``payload`` is not a valid wire message."""
-    from protocol.codec import decode
-    from protocol.errors import ProtocolError
-
     try:
         return decode(payload)
     except ProtocolError:
@@ -43,8 +44,6 @@ class EndOfRun:
 
     def _backfill(self) -> None:
         """Ask the world's archive for the frames sent before we joined (recorded as archive replies)."""
-        from protocol import keys
-
         self.backfilled = True
         for robot, first in sorted(self.first_frame.items()):
             if first > 1:
@@ -68,8 +67,6 @@ class EndOfRun:
 
     def _final_collect(self) -> None:
         """Ask for results and truth once more (the run may be cut short) and record what answers."""
-        from protocol.results import result_all, truth_log
-
         self.in_flight.discard("results")
         self.in_flight.discard("truthlog")
         self._ask("results", result_all(self.cfg.swarm), timeout=self.cfg.final_timeout_s)

@@ -11,12 +11,15 @@ from this thread while it waits for the next entry (callbacks only enqueue).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+import zenoh
 
 from swarm.node.mcap_record import Entry, Origin, read_entries, rename_swarm
 
@@ -57,36 +60,39 @@ class Replayer:
     def _key(self, topic: str) -> str:
         return rename_swarm(topic, self.cfg.swarm) if self.cfg.swarm else topic
 
-    def _declare_queryables(self, swarm: str) -> list:
-        return [self.session.declare_queryable(f"cslam/{swarm}/{part}", self.queries.put)
-                for part in ("status/**", "result/*", "truthlog", "truth")]
+    def _declare_queryables(self, swarm: str, declared: contextlib.ExitStack) -> None:
+        for part in ("status/**", "result/*", "truthlog", "truth"):
+            declared.callback(self.session.declare_queryable(f"cslam/{swarm}/{part}", self.queries.put).undeclare)
+
+    def _undeclare_played(self) -> None:
+        """The liveliness tokens still up, then the publishers (``_play`` declares them as it goes)."""
+        for d in [*self.tokens.values(), *self.pubs.values()]:
+            d.undeclare()
 
     def run(self) -> ReplaySummary:
-        """Replay every entry, then linger; stops early when ``stop`` is set."""
+        """Replay every entry, then linger; stops early when ``stop`` is set.
+
+        Declarations live in one ``ExitStack``: on the way out the tokens and publishers go,
+        then the queryables (declared at the first entry, with ``serve``)."""
         t_start = time.monotonic()
-        decl: list = []
         first_ns = t0 = None
-        try:
+        with contextlib.ExitStack() as declared:
             for e in read_entries(self.path):
                 if self.stop.is_set():
                     break
                 if first_ns is None:
                     first_ns, t0 = e.log_ns, time.monotonic()
-                    swarm = self.cfg.swarm or e.topic.split("/")[1]
-                    decl = self._declare_queryables(swarm) if self.cfg.serve else []
+                    if self.cfg.serve:
+                        self._declare_queryables(self.cfg.swarm or e.topic.split("/")[1], declared)
+                    declared.callback(self._undeclare_played)
                 self._wait_until(t0 + (e.log_ns - first_ns) / 1e9 / self.cfg.speed)
                 self._play(e)
             if self.cfg.serve:
                 self._wait_until(time.monotonic() + self.cfg.linger_s)
-        finally:
-            for d in [*self.tokens.values(), *self.pubs.values(), *decl]:
-                d.undeclare()
         self.summary.wall_s = time.monotonic() - t_start
         return self.summary
 
     def _play(self, e: Entry) -> None:
-        import zenoh
-
         key = self._key(e.topic)
         if e.origin is Origin.SAMPLE:
             pub = self.pubs.get(key)
@@ -119,8 +125,6 @@ class Replayer:
             self._answer(query)
 
     def _answer(self, query) -> None:
-        import zenoh
-
         with query:
             want = zenoh.KeyExpr(str(query.key_expr))
             for key, payload in list(self.served.items()):

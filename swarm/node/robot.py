@@ -42,7 +42,7 @@ from protocol.codec import encode
 from protocol.results import result as result_key
 from swarm.core.robot import FuseDue, RobotCore
 from swarm.node import checkpoint
-from swarm.node.config import RobotConfig
+from swarm.node.config import REALTIME, Pace, RobotConfig
 from swarm.node.events import Event, GraphIn, PeerMapIn, PeerToken, QueryIn, QueryKind, WorldProbeReply, WorldToken
 from swarm.node.frames import FilterLoop
 from swarm.node.fusion import FusionWorker
@@ -52,6 +52,7 @@ from swarm.node.log import log
 from swarm.node.record import result_message
 from swarm.node.rejoin import RejoinPolicy, StallWatch, WorldWatch
 from swarm.node.status import Counters, robot_status
+from swarm.run.setup import scenario_core
 
 
 class RobotNode:
@@ -218,3 +219,10 @@ class RobotNode:
 
     def _log(self, text: str) -> None:
         log(self.name, text)
+
+
+def scenario_robot(sc, index: int, seed: int, swarm: str, methods: tuple[str, ...] = (),
+                   pace: Pace = REALTIME, **node) -> RobotConfig:
+    """The RobotConfig of robot ``index`` of scenario ``sc`` (``sim.scenario.Scenario``), its core
+    as ``cslam simulate`` configures it (``node``: RobotConfig's own fields)."""
+    return RobotConfig(scenario_core(sc, index, seed, methods), sc, swarm, pace, **node)

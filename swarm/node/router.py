@@ -15,6 +15,7 @@ Callbacks only enqueue; the ``run`` loop replies and reads ``session.info``.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -158,13 +159,15 @@ class RouterNode:
                             robots_alive=tuple(sorted(self.members.robots)), world_alive=self.members.world,
                             routers_alive=tuple(sorted(self.members.routers)), queries=self.queries)
 
-    def _declare(self) -> list:
+    def _declare(self, declared: contextlib.ExitStack) -> None:
+        """The token, the status queryable and the liveliness subscribers, each undeclared by ``declared``."""
         sw, q, live = self.cfg.swarm, self.q, self.session.liveliness()
         on_alive = lambda s: q.put(("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT))  # noqa: E731
-        return [live.declare_token(rk.router_alive(sw, self.cfg.router)),
-                self.session.declare_queryable(rk.router_status(sw, self.cfg.router), lambda x: q.put(("query", x))),
-                live.declare_subscriber(f"{keys.ROOT}/{sw}/alive/**", on_alive, history=True),
-                live.declare_subscriber(rk.router_alive_all(sw), on_alive, history=True)]
+        declared.callback(live.declare_token(rk.router_alive(sw, self.cfg.router)).undeclare)
+        declared.callback(self.session.declare_queryable(rk.router_status(sw, self.cfg.router),
+                                                         lambda x: q.put(("query", x))).undeclare)
+        declared.callback(live.declare_subscriber(f"{keys.ROOT}/{sw}/alive/**", on_alive, history=True).undeclare)
+        declared.callback(live.declare_subscriber(rk.router_alive_all(sw), on_alive, history=True).undeclare)
 
     def _refresh(self) -> None:
         """Read the transports; log each one that came or went."""
@@ -185,11 +188,12 @@ class RouterNode:
             self.queries += 1
 
     def run(self) -> int:
-        """Serve until ``stop`` is set; returns 0."""
-        decl = self._declare()
-        self.log(f"routing swarm {self.cfg.swarm} as {self.session.info.zid()}")
-        next_refresh = 0.0
-        try:
+        """Serve until ``stop`` is set; returns 0. The declarations live in one ``ExitStack``
+        (undeclared in reverse order on the way out, also when declaring fails partway)."""
+        with contextlib.ExitStack() as declared:
+            self._declare(declared)
+            self.log(f"routing swarm {self.cfg.swarm} as {self.session.info.zid()}")
+            next_refresh = 0.0
             while not self.stop.is_set():
                 if time.monotonic() >= next_refresh:
                     self._refresh()
@@ -198,9 +202,6 @@ class RouterNode:
                     self._handle(self.q.get(timeout=POLL_S))
                 except queue.Empty:
                     pass
-        finally:
-            for d in reversed(decl):
-                d.undeclare()
         self.log("stopped")
         return 0
 

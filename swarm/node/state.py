@@ -43,8 +43,9 @@ class FrameSequencer:
 class CommGraphs:
     """The world's communication graphs by step (meet-up-only communication, thread-safe).
 
-    A peer's map of step k is accepted only if the graph of step k has the edge (me, peer),
-    as ``swarm.run.cooperation`` decides in-process. Graphs of the last ``keep`` steps are kept.
+    A peer's map of step k is accepted only if the graph of step k has the edge (me, peer); the
+    world makes the graph with ``sim.world.in_range``, which ``swarm.run.delivery`` applies
+    in-process. Graphs of the last ``keep`` steps are kept.
     """
 
     def __init__(self, me: str, keep: int = 4000) -> None:

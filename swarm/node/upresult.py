@@ -18,8 +18,15 @@ import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from swarm.node.collect import common_step, gather, lost_local, run_result
-from swarm.node.upwatch import LostRobot, Outcome, Watcher
+from swarm.node.upwatch import WORLD, LostRobot, Outcome, Watcher
+from swarm.report.files import write_json
+from swarm.report.summary import build_metrics
+from swarm.report.table import print_summary
+from swarm.report.write import write_outputs
+from swarm.run.result import dataset_result
 
 INTERRUPT_BUDGET_S = 1.0  # collection time after Ctrl-C: the nodes must be stopped within 3 s
 EXIT_CODES = {Outcome.DONE: 0, Outcome.INTERRUPTED: 130, Outcome.TIMEOUT: 1, Outcome.WORLD_LOST: 1,
@@ -43,8 +50,6 @@ class RunFacts:
 def finish(watch: Watcher, outcome: Outcome, facts: RunFacts, wall_s: Callable[[], float],
            stop: Callable[[], None]) -> int:
     """Collect, ``stop`` the children, write the outputs; the exit code (see the module docstring)."""
-    from swarm.report.files import write_json
-
     cut = outcome is not Outcome.DONE
     got = None
     if outcome in (Outcome.DONE, Outcome.INTERRUPTED, Outcome.TIMEOUT):
@@ -71,8 +76,6 @@ def finish(watch: Watcher, outcome: Outcome, facts: RunFacts, wall_s: Callable[[
 
 def no_truth(watch: Watcher) -> str:
     """Why there is no result: the world's truth log did not come, and what the world did."""
-    from swarm.node.upwatch import WORLD
-
     world = watch.children.get(WORLD)
     code = world.exited() if world is not None else None
     how = "it was still running" if code is None else f"it {world.how(code)}{world.log_note()}"
@@ -89,8 +92,6 @@ def _evaluate(watch: Watcher, got, cut: bool, facts: RunFacts, wall: float, stat
     res = run_result(watch.sc, facts.seed, present, truth, facts.methods,
                      common_step(present, truth) if cut else None)
     if facts.dataset is not None:
-        from swarm.run.result import dataset_result
-
         p = facts.dataset
         res = dataset_result(dataclasses.replace(p, scenario=dataclasses.replace(
             p.scenario, robots=tuple(r for r in p.scenario.robots if r.id in present))), res)
@@ -101,8 +102,6 @@ def _evaluate(watch: Watcher, got, cut: bool, facts: RunFacts, wall: float, stat
                  "peer_trust": facts.trust}
     metrics, written = write(res, statuses, wall, facts.out, facts.plots,
                              None if cut else facts.optimum())
-    from swarm.report.table import print_summary
-
     print_summary(metrics, facts.out, written)
     if metrics["partial"]:
         watch.say("partial run: " + ", ".join(
@@ -113,12 +112,6 @@ def _evaluate(watch: Watcher, got, cut: bool, facts: RunFacts, wall: float, stat
 def write(res, statuses: dict, wall: float, out: Path, plots: bool,
           optimum: dict | None = None) -> tuple[dict, list]:
     """Write the outputs of ``simulate`` plus status.json and maps.npz; returns (metrics, files written)."""
-    import numpy as np
-
-    from swarm.report.files import write_json
-    from swarm.report.summary import build_metrics
-    from swarm.report.write import write_outputs
-
     metrics = build_metrics(res, wall, optimum)
     written = write_outputs(res, metrics, out, plots=plots)
     write_json(out / "status.json", statuses)

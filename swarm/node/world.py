@@ -1,9 +1,9 @@
 """The world process: steps ``sim.world.World`` and publishes each robot's frames over Zenoh.
 
 Frames go out on a reliable, blocking publisher per robot (never dropped, in order) and
-are kept in memory for the frame-archive queryable. Pace: ``factor`` times realtime, or
-lockstep (``factor`` None: step k+1 only after every live robot's StepDone(k)). Zenoh
-callbacks only enqueue; the main loop steps, and two service threads answer queries
+are kept in memory for the frame-archive queryable. Pace (``WorldConfig.pace``): ``factor``
+times realtime, or lockstep (step k+1 only after every live robot's StepDone(k)). Zenoh
+callbacks only enqueue typed events (``swarm.node.events``); the main loop steps, and two service threads answer queries
 (``swarm.node.world_queries``): one for status and truth, one for the archive and the
 truth log, so the world answers its status within a second whatever the archive does.
 Log lines go through ``swarm.node.log`` (whole lines; rejected messages rate-limited).
@@ -21,10 +21,10 @@ steps they miss from the archive.
 """
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -35,30 +35,14 @@ from protocol.errors import ProtocolError
 from protocol.guard import Admission
 from protocol.messages import CommGraph, SensorFrame, Status, StepDone
 from protocol.results import truth_log
-from sim.scenario import Scenario
 from sim.world import World, in_range
 from swarm.node.collect import query
+from swarm.node.config import WorldConfig
+from swarm.node.events import PeerToken, StepDoneIn, WorldEvent, WorldQuery, WorldQueryIn
 from swarm.node.log import RejectLog, log
 from swarm.node.world_queries import WorldQueries
 
-
 RESUME_SETTLE_S = 2.0  # a resumed world waits this long for every robot's token after the first
-
-
-@dataclass(frozen=True)
-class WorldConfig:
-    """factor : None = lockstep, else times realtime. wait_robots_s / step_timeout_s / linger_s [s]."""
-
-    scenario: Scenario
-    seed: int
-    swarm: str
-    factor: float | None = None
-    wait_robots_s: float = 30.0
-    step_timeout_s: float = 60.0
-    linger_s: float = 10.0
-    resume: bool = False
-    resume_wait_s: float = 10.0
-    source: object | None = None  # stepping source instead of ``World`` (``swarm.node.dataset.DatasetWorld``)
 
 
 class WorldNode(WorldQueries):
@@ -73,7 +57,7 @@ class WorldNode(WorldQueries):
         self.traj[:, 0] = [self.world.poses[r] for r in self.ids]
         self.alive: set[str] = set()
         self.acked: dict[str, int] = {r: 0 for r in self.ids}
-        self.events: queue.Queue = queue.Queue()
+        self.events: queue.Queue[WorldEvent] = queue.Queue()
         self.stop = threading.Event()
         self.done = False
         self.admission = Admission(cfg.swarm)
@@ -83,26 +67,31 @@ class WorldNode(WorldQueries):
         self.resumed_from: int | None = None
 
     def run(self) -> int:
-        """Wait for the robots, step to the end, linger; 1 if the robots never all came."""
-        decl = self._declare()
-        service = self._start_service()
-        try:
-            if not self._robots_here():
-                self._log(f"robots alive {sorted(self.alive)} of {self.ids} after {self.cfg.wait_robots_s:g} s")
-                return 1
-            if self.cfg.resume:
-                self._fast_forward(self._robot_steps())
-            self._run_steps()
-            self.done = True
-            self._wait(lambda: not self.alive, self.cfg.linger_s)
-            return 0
-        finally:
-            self.stop.set()
-            for t in service:
-                t.join(timeout=5)
-            self.reject_log.flush(force=True)
-            for d in reversed(decl):
-                d.undeclare()
+        """Wait for the robots, step to the end, linger; 1 if the robots never all came.
+
+        Every declaration is held in one ``ExitStack`` (undeclared in reverse order on the way
+        out, also when declaring fails partway), after the service threads have stopped."""
+        with contextlib.ExitStack() as declared:
+            self._declare(declared)
+            service = self._start_service()
+            try:
+                return self._run()
+            finally:
+                self.stop.set()
+                for t in service:
+                    t.join(timeout=5)
+                self.reject_log.flush(force=True)
+
+    def _run(self) -> int:
+        if not self._robots_here():
+            self._log(f"robots alive {sorted(self.alive)} of {self.ids} after {self.cfg.wait_robots_s:g} s")
+            return 1
+        if self.cfg.resume:
+            self._fast_forward(self._robot_steps())
+        self._run_steps()
+        self.done = True
+        self._wait(lambda: not self.alive, self.cfg.linger_s)
+        return 0
 
     def _robots_here(self) -> bool:
         """A new run waits (``wait_robots_s``) for every robot of the scenario. A resumed one goes on
@@ -118,27 +107,32 @@ class WorldNode(WorldQueries):
             self._log(f"resume: going on with the robots alive {sorted(self.alive)} (of {self.ids})")
         return True
 
-    def _declare(self) -> list:
+    def _declare(self, declared: contextlib.ExitStack) -> None:
+        """Publishers, subscribers, queryables, and the liveliness token last, each undeclared by ``declared``."""
         s, sw, ev, offer = self.session, self.cfg.swarm, self.events, self._offer
-        self.pubs = {r: s.declare_publisher(keys.frames(sw, r), reliability=zenoh.Reliability.RELIABLE,
-                                            congestion_control=zenoh.CongestionControl.BLOCK,
-                                            priority=zenoh.Priority.DATA_HIGH) for r in self.ids}
-        decl = list(self.pubs.values())
-        decl.append(s.liveliness().declare_subscriber(
-            keys.alive_all(sw), lambda x: ev.put(("alive", x.kind, str(x.key_expr))), history=True))
-        decl.append(s.declare_subscriber(keys.step_done_all(sw), lambda x: ev.put(
-            ("done", str(x.key_expr), x.payload.to_bytes()))))
-        for r in self.ids:
-            decl.append(s.declare_queryable(keys.frame_archive(sw, r), lambda x, r=r: offer("archive", r, x)))
-        for name, key in (("truth", keys.truth(sw)), ("status", keys.world_status(sw)), ("log", truth_log(sw))):
-            decl.append(s.declare_queryable(key, lambda x, n=name: offer(n, None, x)))
-        if self.cfg.scenario.comm_range is not None:
-            self.graph_pub = s.declare_publisher(keys.comm_graph(sw), reliability=zenoh.Reliability.RELIABLE,
+
+        def keep(d):
+            declared.callback(d.undeclare)
+            return d
+
+        self.pubs = {r: keep(s.declare_publisher(keys.frames(sw, r), reliability=zenoh.Reliability.RELIABLE,
                                                  congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 priority=zenoh.Priority.DATA_HIGH)
-            decl.append(self.graph_pub)
-        decl.append(s.liveliness().declare_token(keys.world_alive(sw)))
-        return decl
+                                                 priority=zenoh.Priority.DATA_HIGH)) for r in self.ids}
+        keep(s.liveliness().declare_subscriber(keys.alive_all(sw), lambda x: ev.put(
+            PeerToken(str(x.key_expr), x.kind == zenoh.SampleKind.PUT)), history=True))
+        keep(s.declare_subscriber(keys.step_done_all(sw), lambda x: ev.put(
+            StepDoneIn(str(x.key_expr), x.payload.to_bytes()))))
+        for r in self.ids:
+            keep(s.declare_queryable(keys.frame_archive(sw, r),
+                                     lambda x, r=r: offer(WorldQueryIn(WorldQuery.ARCHIVE, r, x))))
+        for kind, key in ((WorldQuery.TRUTH, keys.truth(sw)), (WorldQuery.STATUS, keys.world_status(sw)),
+                          (WorldQuery.LOG, truth_log(sw))):
+            keep(s.declare_queryable(key, lambda x, kind=kind: offer(WorldQueryIn(kind, None, x))))
+        if self.cfg.scenario.comm_range is not None:
+            self.graph_pub = keep(s.declare_publisher(keys.comm_graph(sw), reliability=zenoh.Reliability.RELIABLE,
+                                                      congestion_control=zenoh.CongestionControl.BLOCK,
+                                                      priority=zenoh.Priority.DATA_HIGH))
+        keep(s.liveliness().declare_token(keys.world_alive(sw)))
 
     def _robot_steps(self) -> dict[str, int]:
         """Each live robot's step, from its Status (asked until all live robots answered)."""
@@ -200,15 +194,16 @@ class WorldNode(WorldQueries):
         p, steps = self.cfg.scenario.params, self.cfg.scenario.steps
         k0 = self.world.step
         self.t_start = time.monotonic()
-        t0 = self.t_start - (k0 * p.dt / self.cfg.factor if self.cfg.factor else 0.0)
+        factor = self.cfg.pace.factor
+        t0 = self.t_start - (k0 * p.dt / factor if factor else 0.0)
         while not self.world.done() and not self.stop.is_set():
             k = self._advance(publish=True)
-            if self.cfg.factor is None:
+            if factor is None:
                 if not self._wait(lambda: not self._behind(), self.cfg.step_timeout_s):
                     self._log(f"step {k}: no StepDone from {self._behind()} "
                               f"after {self.cfg.step_timeout_s:g} s, going on")
             else:
-                self._wait(lambda: False, t0 + k * p.dt / self.cfg.factor - time.monotonic())
+                self._wait(lambda: False, t0 + k * p.dt / factor - time.monotonic())
         self._log(f"published {self.world.step} of {steps} steps in {time.monotonic() - t0:.2f} s")
 
     def _wait(self, cond, timeout: float) -> bool:
@@ -220,24 +215,32 @@ class WorldNode(WorldQueries):
             if left <= 0 or self.stop.is_set():
                 return cond()
             try:
-                self._event(*self.events.get(timeout=min(left, 0.1)))
+                self._event(self.events.get(timeout=min(left, 0.1)))
             except queue.Empty:
                 pass
         return True
 
-    def _event(self, kind, a, b) -> None:
-        if kind == "alive":
-            try:
-                robot = keys.robot_from_key(b, "alive", self.cfg.swarm)
-            except keys.BadName:
-                return
-            if robot in self.acked:
-                (self.alive.add if a == zenoh.SampleKind.PUT else self.alive.discard)(robot)
-            return
+    def _event(self, ev: WorldEvent) -> None:
+        if isinstance(ev, PeerToken):
+            self._token(ev)
+        else:
+            self._step_done(ev)
+
+    def _token(self, ev: PeerToken) -> None:
+        """A robot of the run came (waited for again in lockstep) or went (no longer waited for)."""
         try:
-            msg = self.admission.admit(a, b, StepDone)
+            robot = keys.robot_from_key(ev.key, "alive", self.cfg.swarm)
+        except keys.BadName:
+            return
+        if robot in self.acked:
+            (self.alive.add if ev.alive else self.alive.discard)(robot)
+
+    def _step_done(self, ev: StepDoneIn) -> None:
+        """A robot acknowledged its frames up to ``step`` (admitted by the guard, else logged)."""
+        try:
+            msg = self.admission.admit(ev.key, ev.payload, StepDone)
         except ProtocolError as exc:
-            self.reject_log.rejected(a, exc)
+            self.reject_log.rejected(ev.key, exc)
             return
         if msg.robot in self.acked:
             self.acked[msg.robot] = max(self.acked[msg.robot], msg.step)

@@ -11,7 +11,7 @@ archive. The *archive* thread answers archive and truth-log queries:
 - one archive query gets at most ``ArchiveShare.max_reply`` frames; if it asked for more
   (or the rate limit cut it), the frames sent are followed by an error reply
   ``partial: sent steps a..b of lo..hi; ask again from_step=b+1`` (a robot ignores error
-  replies and asks again from the step it got to, ``swarm.node.frames._fetch``);
+  replies and asks again from the step it got to, ``swarm.node.frames.FilterLoop.fetch``);
 - each query costs 1 + the frames sent, from a token bucket of its querier (its Zenoh id
   when the query carries source info, else the archive's robot) and from one bucket
   shared by all queriers; with no token left the query gets only the error reply
@@ -37,8 +37,7 @@ from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.messages import GroundTruth, Status
 from protocol.results import TruthLog, truth_log
-
-STATUS_KINDS = ("status", "truth")  # answered by the status thread; the rest by the archive thread
+from swarm.node.events import WorldQuery, WorldQueryIn
 
 
 @dataclass(frozen=True)
@@ -142,11 +141,11 @@ class WorldQueries:
         self.fair = FairShare(self.share, time.monotonic())
         self.query_stats = QueryStats()
 
-    def _offer(self, kind: str, robot: str | None, query) -> None:
+    def _offer(self, q_in: WorldQueryIn) -> None:
         """Zenoh callback: queue the query for its thread, never blocking (full: dropped, counted)."""
-        q = self.status_q if kind in STATUS_KINDS else self.archive_q
+        q = self.status_q if q_in.kind.on_status_thread else self.archive_q
         try:
-            q.put_nowait((kind, robot, query))
+            q.put_nowait(q_in)
         except queue.Full:
             self.query_stats.count("queries_dropped")
 
@@ -162,24 +161,28 @@ class WorldQueries:
         """A service thread: answer the queries of ``q`` until ``stop``."""
         while not self.stop.is_set():
             try:
-                kind, robot, query = q.get(timeout=0.1)
+                q_in: WorldQueryIn = q.get(timeout=0.1)
             except queue.Empty:
                 continue
-            with query:
-                try:
-                    if kind == "archive":
-                        self._answer_archive(robot, query, time.monotonic())
-                    else:
-                        for key, payload in self._answer(kind):
-                            query.reply(key, payload)
-                except ProtocolError as exc:
-                    self.query_stats.count("queries_bad")
-                    self.reject_log.rejected(str(query.selector), exc, kind=f"{kind}_query",
-                                             what=f"bad {kind} query")
-                except Exception as exc:  # a failed reply (querier gone): counted, never the thread
-                    if self.query_stats.count("queries_failed") == 1:
-                        self._log(f"{kind} query failed: {exc!r} (further failures only counted)")
-            del query
+            self._serve_one(q_in.kind, q_in.robot, q_in.query)
+            del q_in  # our last reference to the query, dropped before waiting for the next one
+
+    def _serve_one(self, kind: WorldQuery, robot: str | None, query) -> None:
+        """Answer one query; a bad one is counted and logged, a failed reply counted (never raised)."""
+        with query:
+            try:
+                if kind is WorldQuery.ARCHIVE:
+                    self._answer_archive(robot, query, time.monotonic())
+                else:
+                    for key, payload in self._answer(kind):
+                        query.reply(key, payload)
+            except ProtocolError as exc:
+                self.query_stats.count("queries_bad")
+                self.reject_log.rejected(str(query.selector), exc, kind=f"{kind.value}_query",
+                                         what=f"bad {kind.value} query")
+            except Exception as exc:  # a failed reply (querier gone): counted, never the thread
+                if self.query_stats.count("queries_failed") == 1:
+                    self._log(f"{kind.value} query failed: {exc!r} (further failures only counted)")
 
     def _answer_archive(self, robot: str, query, now: float) -> None:
         """Reply the archived frames asked for, bounded by ``max_reply`` and the token buckets."""
@@ -202,14 +205,14 @@ class WorldQueries:
             query.reply_err(f"partial: sent steps {first}..{first + n - 1} of {lo}..{hi}; "
                             f"ask again from_step={first + n}".encode())
 
-    def _answer(self, kind: str) -> list[tuple[str, bytes]]:
+    def _answer(self, kind: WorldQuery) -> list[tuple[str, bytes]]:
         """(key, payload) replies of one truth, log or status query."""
         sw, k = self.cfg.swarm, self.world.step
-        if kind == "truth":
+        if kind is WorldQuery.TRUTH:
             msg = GroundTruth(step=k, landmarks=np.asarray(self.world.landmarks, np.float64),
                               robots=self.ids, poses=self.traj[:, k].copy())
             return [(keys.truth(sw), encode(msg))]
-        if kind == "log":
+        if kind is WorldQuery.LOG:
             msg = TruthLog(step=k, done=self.done, robots=self.ids, traj=self.traj[:, :k + 1].copy(),
                            landmarks=np.asarray(self.world.landmarks, np.float64))
             return [(truth_log(sw), encode(msg))]
@@ -224,5 +227,5 @@ class WorldQueries:
                       extra={"steps": self.cfg.scenario.steps, "robots": roster if len(roster) <= 256 else None,
                              "done": self.done, "wall_s": round(wall, 3),
                              "resumed_from": self.resumed_from,
-                             "pace": "lockstep" if self.cfg.factor is None else self.cfg.factor,
+                             "pace": str(self.cfg.pace) if self.cfg.pace.lockstep else self.cfg.pace.factor,
                              **self.query_stats.snapshot()})

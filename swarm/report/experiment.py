@@ -69,8 +69,8 @@ def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict 
 
 
 def _legend_handles() -> list:
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
+    from matplotlib.lines import Line2D  # lazy: matplotlib ~1 s, only when plotting
+    from matplotlib.patches import Patch  # lazy: matplotlib
 
     return [Line2D([], [], color="tab:orange", lw=2, label="median over seeds"),
             Line2D([], [], ls="none", marker="^", color="tab:green", label="mean over seeds"),
@@ -82,10 +82,10 @@ def _legend_handles() -> list:
 
 def experiment_figure(records: list[dict], methods: list[str], scenario: str = "", steps: int | None = None):
     """Box plot per method of the post-rendezvous error and the final RMSE, one dot per seed."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib ~1 s, only when plotting
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib, after use("Agg")
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 5), layout="constrained")
     rng = np.random.default_rng(0)  # jitter of the per-seed dots only
@@ -105,7 +105,7 @@ def experiment_figure(records: list[dict], methods: list[str], scenario: str = "
 
 def plot(path: Path, records: list[dict], methods: list[str], scenario: str = "", steps: int | None = None) -> None:
     """Save ``experiment_figure(...)`` as a PNG at ``path``."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib, only when plotting
 
     fig = experiment_figure(records, methods, scenario, steps)
     fig.savefig(path, dpi=110)

@@ -28,10 +28,10 @@ class FusedView(NamedTuple):
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # lazy: matplotlib ~1 s, only when plotting (--no-plots skips it)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib, after use("Agg")
 
     return plt
 
@@ -77,7 +77,7 @@ def fused_title(fused: FusedView | None) -> str:
 
 def _robot_layers(ax, rid: str, color: str, est, true, xy, note: str | None):
     """Draw one robot (dotted path and triangles when faulty); return its legend handle."""
-    from matplotlib.lines import Line2D
+    from matplotlib.lines import Line2D  # lazy: matplotlib, only when plotting
 
     style, marker = (":", "v") if note else ("-", ".")
     ax.plot(true[:, 0], true[:, 1], "--", color=color, lw=0.8, alpha=0.6)
@@ -94,7 +94,7 @@ def map_figure(truth: np.ndarray, traj_est: dict, traj_true: dict, maps: dict,
 
     maps : robot -> (ids, xy); faults : robot -> note (``fault_note``) for faulty robots.
     """
-    from matplotlib.lines import Line2D
+    from matplotlib.lines import Line2D  # lazy: matplotlib, only when plotting
 
     plt, faults = _pyplot(), faults or {}
     fig, ax = plt.subplots(figsize=(8, 7))  # no constrained layout: it misplaces fixed-aspect axes

@@ -4,6 +4,10 @@ from __future__ import annotations
 import numpy as np
 
 from swarm.core.metrics import first_seen_trend, landmark_errors, map_errors, nanmean, nees, pose_rmse
+from swarm.core.motion import UnicycleModel
+from swarm.report.alignment import alignment_metrics
+from swarm.report.trust import trust_metrics
+from swarm.run.optimum import DATASET_OPTIONS, optimum_for_scenario, optimum_from_frames, optimum_metrics
 from swarm.run.simulate import RunResult
 
 
@@ -89,16 +93,11 @@ def robot_weights(res: RunResult) -> dict:
 
 def scenario_optimum(sc, seed: int) -> dict:
     """The ``optimum`` / ``optimum_solo`` method blocks of a simulated run (GTSAM; seconds of CPU)."""
-    from swarm.run.optimum import optimum_for_scenario, optimum_metrics  # here: gtsam loads in ~1 s
-
     return optimum_metrics(optimum_for_scenario(sc, seed), sc.landmarks)
 
 
 def dataset_optimum(p) -> dict:
     """The ``optimum`` / ``optimum_solo`` blocks of a dataset plan (``sim.dataset_plan.DatasetPlan``)."""
-    from swarm.core.motion import UnicycleModel
-    from swarm.run.optimum import DATASET_OPTIONS, optimum_from_frames, optimum_metrics  # here: gtsam
-
     starts = {r.id: r.start for r in p.scenario.robots}
     maps = optimum_from_frames(p.frames, starts, p.scenario.params, UnicycleModel(), DATASET_OPTIONS)
     return optimum_metrics(maps, p.scenario.landmarks)
@@ -155,12 +154,8 @@ def build_metrics(res: RunResult, wall_s: float, optimum: dict | None = None) ->
     if res.association is not None:
         out["association"] = res.association
     out.update(meetings(res))
-    from swarm.report.trust import trust_metrics
-
     if (trust := trust_metrics(res)) is not None:
         out["trust"] = trust
-    from swarm.report.alignment import alignment_metrics
-
     out.update(alignment_metrics(res))
     out.update({"partial": False, "lost_robots": []})
     out.update(res.extra)

@@ -5,6 +5,8 @@ import math
 import re
 from pathlib import Path
 
+from swarm.report.trust import trust_lines
+
 
 def _cell(x) -> str:
     return "-" if x is None or not math.isfinite(float(x)) else f"{float(x):.3f}"
@@ -16,8 +18,8 @@ def summary_table(metrics: dict):
     Every string is a ``rich.text.Text`` so brackets (the units, odd scenario names) are
     shown as written, never read as markup.
     """
-    from rich.table import Table
-    from rich.text import Text
+    from rich.table import Table  # lazy: rich ~0.1 s, only when a table is printed
+    from rich.text import Text  # lazy: rich
 
     title = f"{metrics['scenario']} seed {metrics['seed']}: {metrics['steps']} steps in {metrics['wall_s']:.1f} s"
     table = Table(title=Text(title))
@@ -50,15 +52,13 @@ def outputs_line(out, written: list[Path]) -> str:
 
 def print_summary(metrics: dict, out, written: list[Path], console=None) -> None:
     """Print the method table and the outputs line (``written``: what ``write_outputs`` returned)."""
-    from rich.console import Console
-    from rich.text import Text
+    from rich.console import Console  # lazy: rich ~0.1 s, only when a table is printed
+    from rich.text import Text  # lazy: rich
 
     console = console or Console()
     console.print(summary_table(metrics))
     for warning in metrics.get("warnings", []):  # robots that never met, pairs that never fused
         console.print(Text(f"warning: {warning}"), soft_wrap=True)
-    from swarm.report.trust import trust_lines
-
     for line in trust_lines(metrics.get("trust")):
         console.print(Text(line), soft_wrap=True)
     console.print(Text(outputs_line(out, written)), soft_wrap=True)

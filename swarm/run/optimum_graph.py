@@ -54,14 +54,14 @@ def pose_key(index: int, k: int) -> int:
 
 def pose2(p: np.ndarray):
     """gtsam.Pose2 of a pose (3,)."""
-    import gtsam  # inside the function: start-up time
+    import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
 
 
 def range_bearing_noise(sigma_r: float, sigma_b: float, huber_k: float | None):
     """GTSAM noise model of one observation, ordered (bearing, range); Huber-robust if huber_k."""
-    import gtsam  # inside the function: start-up time
+    import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
     base = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_b, sigma_r]))
     if huber_k is None:
@@ -76,7 +76,7 @@ def keyframe_factors(data: RobotData, k: int, sigma_r: float, sigma_b: float,
     k = 0: a PriorFactorPose2 on the start; k > 0: the BetweenFactorPose2 from k - 1 with the
     tangent-space covariance.  One BearingRangeFactor2D per observation, noise (sigma_b, sigma_r).
     """
-    import gtsam  # inside the function: start-up time
+    import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
     key = pose_key(data.index, k)
     if k == 0:
@@ -112,7 +112,7 @@ def factor_errors(tracks: Sequence[RobotTrack], motion: MotionModel, Q: np.ndarr
     poses : per track (K_r + 1, 3) keyframe poses (``keyframe_rows`` of its frames);
     landmarks : (M, 2) positions indexed by id [m]; Q : (2, 2); sigma_r [m], sigma_b [rad].
     """
-    import gtsam  # inside the function: start-up time
+    import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
     values = gtsam.Values()
     out: dict[str, list[float]] = {"prior": [], "odometry": [], "range_bearing": []}

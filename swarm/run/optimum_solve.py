@@ -55,7 +55,7 @@ class _Incremental:
     """The iSAM2 pass: adds keyframes in time order, guessing new values from the estimate."""
 
     def __init__(self, data: Sequence[RobotData], params: Params, options: SolveOptions):
-        import gtsam  # inside the function: start-up time
+        import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(options.relinearize_threshold)
@@ -86,7 +86,7 @@ class _Incremental:
 
     def flush(self) -> None:
         """One iSAM2 update with the pending factors and values; refresh each robot's pose guess."""
-        import gtsam  # inside the function: start-up time
+        import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
         if self.new.size() == 0:
             return
@@ -108,7 +108,7 @@ class _Incremental:
 
 def _levenberg_marquardt(graph, initial, options: SolveOptions):
     """(result Values, iterations) of LM on ``graph`` from ``initial``."""
-    import gtsam  # inside the function: start-up time
+    import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
     lm = gtsam.LevenbergMarquardtParams()
     lm.setRelativeErrorTol(options.relative_tol)
@@ -120,7 +120,7 @@ def _levenberg_marquardt(graph, initial, options: SolveOptions):
 
 
 def _result(graph, values, data, ids, options: SolveOptions, iterations: int, t0: float) -> BatchResult:
-    import gtsam  # inside the function: start-up time
+    import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
     xy = np.array([values.atPoint2(int(j)) for j in ids]).reshape(-1, 2)
     cov = None

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.replay import groundtruth_at
 from sim.scenario import Scenario
 from swarm.core.filter import LocalMap
 from swarm.core.fusion.types import FusedMap
@@ -104,8 +105,6 @@ def build_run_result(sc: Scenario, seed: int, records: dict[str, RobotRecord], t
 def dataset_result(p, res: RunResult) -> RunResult:
     """A dataset run's shape: per-robot frame times, no start row, truth at the frame times
     (``p`` : ``sim.dataset_plan.DatasetPlan``)."""
-    from sim.replay import groundtruth_at
-
     ids = p.scenario.robot_ids()
     est = {r: np.asarray(res.traj_est[r])[1:].reshape(-1, 3) for r in ids}  # row 0: the start pose
     true = {r: groundtruth_at(p.run, r, p.times[r]) for r in ids}

@@ -2,7 +2,9 @@
 
 ``scenario_core`` / ``dataset_core`` give the ``CoreConfig`` of robot ``index``: the
 in-process run (``swarm.run.simulate``, ``swarm.run.dataset``) builds N of them, a robot
-process (``swarm.node.robot``) one; defaults live here and in ``CoreConfig`` only.
+process (``swarm.node.robot``) one. Defaults are written once: the core's in ``CoreConfig``
+and the constants it uses (``swarm.core.peers.PEER_TTL_S``), the nodes' in
+``swarm.node.config``; the command line reads both (``swarm.cli.robot``, ``swarm.cli.world``).
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from swarm.core.fusion.fuse import Association
 from swarm.core.fusion.trust import TrustParams
 from swarm.core.fusion.rules import RULES
 from swarm.core.fusion.types import FusionParams
+from swarm.core.peers import PEER_TTL_S
 from swarm.core.robot import CoreConfig, Motion
 from swarm.core.schedule import RoundSchedule
 
@@ -31,7 +34,7 @@ def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
 
 def scenario_core(sc: Scenario, index: int, seed: int, methods: Sequence[str] = (),
                   fusion: FusionParams = FusionParams(), association: Association = Association.ID,
-                  publish_every: int = 0, peer_ttl_s: float = 10.0, feedback: Feedback = Feedback.OFF,
+                  publish_every: int = 0, peer_ttl_s: float = PEER_TTL_S, feedback: Feedback = Feedback.OFF,
                   trust: bool = True) -> CoreConfig:
     """Robot ``index`` of scenario ``sc``: rounds every ``sc.params.fuse_every`` steps and at the last;
     trust : ``robust`` judges the peers (``swarm.core.fusion.trust``, default parameters); with
@@ -45,7 +48,7 @@ def scenario_core(sc: Scenario, index: int, seed: int, methods: Sequence[str] = 
 
 
 def dataset_core(p: DatasetPlan, index: int, seed: int, methods: Sequence[str] = (),
-                 fusion: FusionParams = FusionParams(), peer_ttl_s: float = 10.0,
+                 fusion: FusionParams = FusionParams(), peer_ttl_s: float = PEER_TTL_S,
                  feedback: Feedback = Feedback.OFF, trust: bool = True) -> CoreConfig:
     """Robot ``index`` of a dataset plan: its planned rounds, the unicycle model, the dataset's noise
     (``trust`` as ``scenario_core``)."""

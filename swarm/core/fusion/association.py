@@ -1,6 +1,6 @@
 """Cross-robot landmark association when the robots' maps share no id space.
 
-``associate(maps, mode="nn")`` combines the robots one after another (sorted by name)
+``associate(maps, Association.NN)`` combines the robots one after another (sorted by name)
 into clusters of landmarks: each robot's landmarks are assigned one-to-one to the
 existing clusters by an optimal assignment (``scipy.optimize.linear_sum_assignment``)
 on squared Mahalanobis distances between local estimates (eq. 15), gated by a
@@ -21,6 +21,7 @@ spacing of Bailey's maps (nearest landmarks >= 19 m apart; 7 m in the dense map'
 from __future__ import annotations
 
 from collections import defaultdict
+from enum import Enum
 from itertools import combinations
 from typing import Callable, Sequence
 
@@ -29,6 +30,13 @@ import numpy as np
 from swarm.core.fusion.types import RobotMap, local_estimates, spread_covariances
 
 Labels = dict[tuple[str, int], int]
+
+
+class Association(str, Enum):
+    """How landmarks are matched across robots (re-exported by ``swarm.core.fusion.fuse``)."""
+
+    ID = "id"  # by the ids the world gives (simulation, MRCLAM barcodes)
+    NN = "nn"  # gated nearest neighbour with an optimal assignment
 
 
 def gate_threshold(probability: float) -> float:
@@ -55,7 +63,7 @@ def mahalanobis2(z: np.ndarray, s: np.ndarray, mu: np.ndarray, c: np.ndarray) ->
 
 def _assign(cost: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Optimal one-to-one assignment of rows to columns among entries <= threshold."""
-    from scipy.optimize import linear_sum_assignment  # here: scipy.optimize costs ~0.45 s to import
+    from scipy.optimize import linear_sum_assignment  # lazy: scipy.optimize ~0.45 s, not at cslam start-up
 
     if cost.size == 0:
         return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
@@ -106,20 +114,20 @@ def _relabel(m: RobotMap, labels: np.ndarray) -> RobotMap:
                     m.covariances[order], m.first_seen[order])
 
 
-def associate(maps: Sequence[RobotMap], mode: str = "id", gate: float = 0.999,
+def associate(maps: Sequence[RobotMap], mode: Association = Association.ID, gate: float = 0.999,
               sigma_floor: float = 0.7) -> tuple[list[RobotMap], Labels]:
     """Put the robots' landmarks in a common id space.
 
-    maps : RobotMaps. mode : "id" (ids are already common: maps returned unchanged)
-    or "nn" (gated nearest neighbour with optimal assignment, see the module doc).
+    maps : RobotMaps. mode : ``Association.ID`` (ids are already common: maps returned
+    unchanged) or ``Association.NN`` (gated nearest neighbour with optimal assignment, see
+    the module doc); its value ("id"/"nn") is accepted too, anything else is a ValueError.
     gate : chi-square gate probability (2 dof); sigma_floor : drift floor [m].
     Returns (maps with global labels as ids, in input order;
     {(robot, local_id): label}).
     """
-    if mode == "id":
+    mode = Association(mode)
+    if mode is Association.ID:
         return list(maps), {(m.robot, int(i)): int(i) for m in maps for i in m.ids}
-    if mode != "nn":
-        raise ValueError(f"unknown association mode {mode!r}; use 'id' or 'nn'")
     ordered = sorted(maps, key=lambda m: m.robot)
     labels = dict(zip((m.robot for m in ordered), _labels_nn(ordered, gate, sigma_floor)))
     mapping = {(m.robot, int(i)): int(lab) for m in maps for i, lab in zip(m.ids, labels[m.robot])}

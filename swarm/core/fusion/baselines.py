@@ -118,7 +118,7 @@ def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> F
     """Ours: cut the robots that disagree with the majority, then trust early observations most.
 
     Per landmark, a robot is dropped when it is farther than params.k * s from the
-    geometric median of the other robots' local estimates, s their median distance to it
+    medoid of the other robots' local estimates, s their median distance to it
     (floored at params.scale_floor; ``robust_keep``: equal weights, so no robot can pull
     the centre unless the others agree with it); the rest are averaged with weights
     1 / (sigma0 + drift * t_c)^2, t_c the robot's first-observation step (a landmark

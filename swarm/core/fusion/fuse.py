@@ -14,23 +14,16 @@ A round is two steps: ``prepare`` (order, drop empty maps, associate) and ``fuse
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 from typing import Mapping, Sequence
 
 import numpy as np
 
+from swarm.core.fusion.association import Association, associate, association_scores
 from swarm.core.fusion.rules import RULES, robust
 from swarm.core.fusion.trust import TrustState
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 
 TRUST_RULES = ("robust",)  # the rules that take the fusing robot's peer trust
-
-
-class Association(str, Enum):
-    """How landmarks are matched across robots."""
-
-    ID = "id"  # by the ids the world gives (simulation, MRCLAM barcodes)
-    NN = "nn"  # gated nearest neighbour with an optimal assignment
 
 
 @dataclass(frozen=True)
@@ -54,9 +47,7 @@ def prepare(own: RobotMap, peers: Mapping[str, RobotMap], association: Associati
     maps = [m for m in maps if len(m.ids)] or [own]
     if association is Association.ID:
         return Prepared(maps, None, None)
-    from swarm.core.fusion.association import associate, association_scores
-
-    maps, labels = associate(maps, mode=association.value)
+    maps, labels = associate(maps, mode=association)
     return Prepared(maps, labels, association_scores(labels) if len(maps) > 1 else None)
 
 

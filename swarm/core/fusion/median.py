@@ -15,16 +15,15 @@ and y is the median exactly when r <= eta. Each step decreases f.
 Newton acceleration (``newton=True``, the default): Weiszfeld is a gradient step -R
 scaled by 1/s, where s I bounds the Hessian H = sum_p (w_p / d_p)(I - u_p u_p^T) from
 above; in 2-D tr(H) = s, so when the points are spread along a line (two robots' clouds
-side by side) one eigenvalue of H is tiny and Weiszfeld crawls along the flat valley:
-stopped by a 1e-4 m step it was measured up to 4 cm from the optimum. Off the data points
-each iteration therefore also forms the Newton point y + H^-1 R and takes it. If f went
+side by side) one eigenvalue of H is tiny and Weiszfeld crawls along the flat valley and
+may stop short of the optimum. Off the data points each iteration therefore also forms the
+Newton point y + H^-1 R and takes it. If f went
 up at the next evaluation, that step is undone: the data point the last accepted
 iterate was drawn to is tried once (Newton's quadratic model fails at a median sitting
 on a data point, where Weiszfeld converges only linearly), then the Newton step is
 backtracked (and later ones clipped to a trust radius), and last the Vardi-Zhang step,
 which always descends; f decreases over accepted iterates and the fixed point is the
-same. On FastSLAM-like unions (2-5 robots, resampled duplicate particles) this takes
-3-4 iterations on average and at most ~15, at tol = 1e-4 m.
+same (iteration counts and distances measured: docs/design.md section 5).
 ``newton=False`` is plain Weiszfeld-Vardi-Zhang.
 
 The iteration itself is in ``swarm.core.fusion.weiszfeld`` (vectorised over sets; a set's

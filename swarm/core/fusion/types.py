@@ -76,46 +76,28 @@ class FusedMap:
 
 @dataclass(frozen=True)
 class FusionParams:
-    """Parameters of the fusion rules (all rules take the same object).
+    """Parameters of the fusion rules (all rules take the same object). How each default was
+    chosen, with the measurements: docs/design.md section 5.
 
-    R : MP/TMP reweighting iterations (paper steps 4-6, "a limited iteration step R";
-        the paper gives no value). W <- 1/D(O(W)) settles onto a fixed point: on the
-        synthetic maps of ``bench/fusion.py`` (35 landmarks, 0.5 m drift), at R = 5
-        the median landmark's weights are within 0.002 of the R -> inf values and
-        the 90th-percentile fused position within 0.2 cm (2 robots) to 5 cm (5
-        robots) of it, against 2-12 cm at R = 3 - small next to FastSLAM's 0.2-1.2 m
-        landmark errors; each iteration costs one batched median. R = 0 means
-        "initial weights only" (MP: 1/|C|, eq. 10; TMP: eqs. 17-19), no median.
-    a : TMP divergence per step [1/step] (eq. 17; the paper gives no value). Its
-        Table 1 shows landmark error growing ~linearly, 0.33 m at step 4 to 7.3 m at
-        step 4344 (steps of 0.025 s); its Table 2 weights span 0.14-0.86, |logit| up
-        to ~1.8, for robots that met ~2400 steps into the run. a = 1e-3 maps a
-        1000-step head start to weights 0.73/0.27 and 2000 steps to 0.88/0.12, the
-        same range. Steps are the filter's control steps (dt = 0.025 s): rescale a if
-        ``first_seen`` counts something else.
+    R : MP/TMP reweighting iterations (paper steps 4-6, "a limited iteration step R"; the
+        paper gives no value); each costs one batched median. R = 0 means "initial weights
+        only" (MP: 1/|C|, eq. 10; TMP: eqs. 17-19), no median.
+    a : TMP divergence per step [1/step] (eq. 17; the paper gives no value). Steps are the
+        filter's control steps (dt = 0.025 s): rescale a if ``first_seen`` counts something else.
     tol : Weiszfeld stopping tolerance [m] (step length); max_iter : its cap.
-    newton : Newton-accelerated Weiszfeld (see ``swarm.core.fusion.median``): the same
-        median in ~3-4 iterations (at most ~15 measured) instead of 10-100, and far
-        closer to the optimum at the same tol when two robots' clouds sit side by
-        side (plain Weiszfeld stopped 4 cm off there). False = plain Weiszfeld.
+    newton : Newton-accelerated Weiszfeld (``swarm.core.fusion.median``); False = plain Weiszfeld.
     warm_start : start each reweighting iteration's median from the previous median
         instead of the weighted mean (same answer within tol, fewer iterations).
     distance_floor : guard on D [m] (a robot whose particles all sit on O).
     k : robust rule's cut-off (>= 1), in units of the other robots' median distance to
-        their own geometric median (leave-one-out). Measured on byzantine-5 tuning seeds
-        101-113 (README): k = 2 / 3 gave fused errors 0.266 / 0.246 m with the 5 m offset
-        robot and 0.203 / 0.199 m without it; honest swarm-5 0.198 / 0.193 m.
-    scale_floor : robust rule's floor on that scale [m]. Honest FastSLAM maps drift apart
-        by up to ~1 m without loop closure, so a robot is cut only if it is farther than
-        k * max(s, 1 m) from the others' centre; measured (with the earlier, not
-        leave-one-out cut at k = 2) on swarm-5/byzantine-5 tuning seeds 101-105: floors
-        0.05 / 0.5 / 1.0 m gave honest mean error 0.214 / 0.201 / 0.193 m and, with the 5 m
-        offset robot, 0.195 / 0.184 / 0.184 m on the landmarks >= 2 honest robots saw.
+        their medoid (leave-one-out, ``baselines.robust_keep``).
+    scale_floor : robust rule's floor on that scale [m]: a robot is cut only if it is farther
+        than k * max(s, scale_floor) from the others' centre (honest maps drift apart by up
+        to ~1 m without loop closure).
     sigma0, drift : robust rule's error model of a robot's local estimate, sigma_c =
-        sigma0 + drift * t_c [m] with t_c its first-observation step: FastSLAM's landmark
-        error grows with the time of first observation (the paper's Table 1; measured
-        Spearman rho ~0.9 here, ~1 m by step 2000 on paper-square).  The kept robots are
-        averaged with inverse-variance weights 1 / sigma_c^2.
+        sigma0 + drift * t_c [m; m/step] with t_c its first-observation step (FastSLAM's
+        landmark error grows with it: the paper's Table 1). The kept robots are averaged
+        with inverse-variance weights 1 / sigma_c^2.
     """
 
     R: int = 5
