@@ -32,11 +32,14 @@ def _env(tmp: Path) -> dict:
     return env
 
 
-def _up(tmp: Path, scenario: Path, *extra: str, pace: str = "lockstep") -> subprocess.Popen:
+def _up(tmp: Path, scenario: Path, *extra: str, pace: str = "lockstep", sigint_ignored: bool = False
+        ) -> subprocess.Popen:
+    """``cslam up``; ``sigint_ignored``: started with SIGINT ignored, as a script's background job is."""
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
     return subprocess.Popen([sys.executable, "-m", "swarm.cli.main", "up", "--scenario", str(scenario),
                              "--pace", pace, "--out", str(tmp / "up"), "--no-plots", "--no-progress",
                              "--timeout", "150", *extra], env=_env(tmp), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=ignore)
 
 
 def _finish(proc: subprocess.Popen, timeout: float = 170) -> tuple[int, str]:
@@ -134,8 +137,8 @@ def test_world_killed_for_good_ends_the_run_with_code_1(tmp_path):
     assert not list((tmp_path / "registry").glob("*.json"))
 
 
-def _interrupted(tmp_path: Path, second: bool):
-    proc = _up(tmp_path, trio(tmp_path / "trio.json", 40000), pace="1")
+def _interrupted(tmp_path: Path, second: bool, sigint_ignored: bool = False):
+    proc = _up(tmp_path, trio(tmp_path / "trio.json", 40000), pace="1", sigint_ignored=sigint_ignored)
     out = tmp_path / "up"
     run = poll(lambda: (out / "run.json").exists() and _json(out / "run.json"), 30, "run.json")
     poll(lambda: (out / "state" / "r1.ckpt").exists(), 90, "a first checkpoint", 0.05)
@@ -152,7 +155,8 @@ def _interrupted(tmp_path: Path, second: bool):
 
 @pytest.mark.slow
 def test_ctrl_c_stops_every_node_within_3_s_and_writes_a_partial_run(tmp_path):
-    code, err, gone, out = _interrupted(tmp_path, second=False)
+    # started with SIGINT ignored (a script's `cslam up &`): up installs its own handler all the same
+    code, err, gone, out = _interrupted(tmp_path, second=False, sigint_ignored=True)
     print(f"\nCtrl-C: every node gone {gone:.2f} s after SIGINT")
     assert code == 130, err[-3000:]
     assert gone < 3.0

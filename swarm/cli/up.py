@@ -206,7 +206,8 @@ def run(args) -> int:
             old.unlink()
     except OSError as exc:
         raise OutputError(f"cannot prepare {state}: {exc.strerror or exc}") from None
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM as Ctrl-C: KeyboardInterrupt
+    for sig in (signal.SIGINT, signal.SIGTERM):  # SIGTERM as Ctrl-C; SIGINT even if it came in ignored
+        signal.signal(sig, signal.default_int_handler)  # (a background job of a script): KeyboardInterrupt
     eps, children, watchers = _start(args, sc, methods, swarm, out, state)
     stopped = []
 
