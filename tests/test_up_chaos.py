@@ -186,6 +186,24 @@ def test_chaos_specs_parse_into_typed_plans():
         parse_plan(["kill:r1@401"], ids, steps=400)
 
 
+def test_world_loss_is_detected_from_the_robots_own_stamp():
+    """Unit: up could not reach the robots while the world was down (its session runs through the
+    world); once they answer again, world_alive is true but their ``world_lost_at`` stamp tells when
+    they saw it go. A stamp from before the firing (an earlier loss) is not taken."""
+    from swarm.node.chaos import Event
+
+    chaos = Chaos((ChaosSpec(Action.RESTART, "world", 10),), t0=0.0)
+    t, wall = time.monotonic(), 1_700_000_000.0
+    ev = Event(chaos.specs[0], 10, 1.0, t, {"r1": None, "r2": None}, t_fire_wall=wall)
+    chaos.events.append(ev)
+
+    def st(rid, lost_at):
+        return Status(role="robot", id=rid, pid=1, step=12, extra={"world_alive": True, "world_lost_at": lost_at})
+    robots = {"r1": st("r1", wall + 0.07), "r2": st("r2", wall - 30.0)}
+    chaos.observe(robots, robots["r1"], 12, t + 4.0)
+    assert ev.detected_s["r1"] == pytest.approx(0.07) and ev.detected_s["r2"] is None
+
+
 def test_chaos_observes_detection_and_catch_up():
     """Unit: detection from the survivors' extra.lost, catch-up from the target's step after the restart."""
     from swarm.node.chaos import Event

@@ -52,8 +52,8 @@ def test_connected_robots_raise_no_warning(connected):
 def test_robots_alone_are_isolated_and_their_pair_never_fused(connected):
     got = meetings(_alone(connected, "r1", "r2"))
     assert got["never_fused"] == ["r1-r2"] and got["isolated_robots"] == ["r1", "r2"]
-    assert got["warnings"] == [f"{r} fused no other robot's map in the whole run: it never had a live peer"
-                               for r in ("r1", "r2")]
+    assert got["warnings"] == [f"{r} fused no other robot's map in the whole run: no peer's map reached any of "
+                               f"its fusion rounds" for r in ("r1", "r2")]
     one_way = meetings(_alone(connected, "r1"))  # r2 fused r1's map: the pair met
     assert one_way["never_fused"] == [] and one_way["isolated_robots"] == ["r1"]
     fused_once = meetings(dataclasses.replace(_alone(connected, "r1", "r2"), first_fused_step={"r1-r2": 40}))

@@ -97,6 +97,7 @@ class Event:
     detected_s: dict[str, float | None]
     caught_up_s: float | None = None
     t_back: float | None = None  # when it was restarted or thawed
+    t_fire_wall: float | None = None  # the firing instant [s since the epoch] (robots stamp a lost world so)
     back_step: int = 0  # the world's step at the action (what a restarted world must reach again)
     pid: int | None = None  # the restarted process
 
@@ -128,21 +129,25 @@ class Chaos:
         """A restart of ``name`` is still to come (its death until then is planned)."""
         return any(s.target == name and s.action is Action.RESTART for s in self.specs[self._next:])
 
-    def fire_due(self, world_step: int, children: dict[str, Child], survivors: list[str], now: float) -> list[Event]:
-        """Apply every spec due at ``world_step`` (``survivors``: the robots running); the new events."""
+    def fire_due(self, world_step: int, children: dict[str, Child], survivors: list[str], now: float,
+                 wall: float | None = None) -> list[Event]:
+        """Apply every spec due at ``world_step`` (``survivors``: the robots running; ``now`` monotonic,
+        ``wall`` the same instant since the epoch [s]); the new events."""
         fired = []
         while self._next < len(self.specs) and self.specs[self._next].step <= world_step:
             spec = self.specs[self._next]
             self._next += 1
             if spec.target not in children:
                 continue
-            fired.append(self._apply(spec, children[spec.target], world_step, survivors, now))
+            fired.append(self._apply(spec, children[spec.target], world_step, survivors, now, wall))
         return fired
 
-    def _apply(self, spec: ChaosSpec, child: Child, world_step: int, survivors: list[str], now: float) -> Event:
+    def _apply(self, spec: ChaosSpec, child: Child, world_step: int, survivors: list[str], now: float,
+               wall: float | None) -> Event:
         frozen = {child.name for _, child, _ in self._thaw}
         watchers = [r for r in survivors if r != spec.target and r not in frozen]
-        ev = Event(spec, world_step, now - self.t0, now, {r: None for r in watchers}, back_step=world_step)
+        ev = Event(spec, world_step, now - self.t0, now, {r: None for r in watchers}, back_step=world_step,
+                   t_fire_wall=wall)
         self.events.append(ev)
         if spec.action is Action.KILL:
             signal_group(child, signal.SIGKILL)
@@ -182,9 +187,8 @@ class Chaos:
         """Update detections and catch-ups: ``robots`` id -> latest robot Status, ``just`` the
         Status (robot's or world's) that arrived at ``now``, ``world_step`` the furthest step seen."""
         for ev in (e for e in self.events if self._open(e, now)):
-            for rid in [r for r, v in ev.detected_s.items() if v is None]:
-                if rid in robots and _sees_lost(robots[rid], ev.spec.target):
-                    ev.detected_s[rid] = now - ev.t_fire
+            for rid in [r for r, v in ev.detected_s.items() if v is None and r in robots]:
+                ev.detected_s[rid] = _detected(robots[rid], ev, now)
             if ev.t_back is None or ev.caught_up_s is not None or just.id != ev.spec.target:
                 continue
             if ev.pid is not None and just.pid != ev.pid:
@@ -196,6 +200,17 @@ class Chaos:
     def report(self) -> dict:
         """The content of chaos.json."""
         return {"events": [ev.as_json() for ev in self.events]}
+
+
+def _detected(st, ev: Event, now: float) -> float | None:
+    """Seconds from firing ``ev`` until robot status ``st`` marked its target lost, None if not yet.
+    A lost world: the robot's own stamp (``extra.world_lost_at``, since the epoch) when there is one
+    from after the firing, so a launcher cut off from the robots while the world is down (its session
+    goes through the world) still learns it once they answer again; else the first status showing it."""
+    lost_at = st.extra.get("world_lost_at") if ev.spec.target == WORLD else None
+    if isinstance(lost_at, float) and ev.t_fire_wall is not None and lost_at >= ev.t_fire_wall:
+        return lost_at - ev.t_fire_wall
+    return now - ev.t_fire if _sees_lost(st, ev.spec.target) else None
 
 
 def _sees_lost(st, target: str) -> bool:

@@ -54,14 +54,20 @@ class StallWatch:
 
 @dataclass
 class WorldWatch:
-    """The world's liveliness as this robot sees it: ``seen`` once, ``alive`` now, ``lost_at`` [s]."""
+    """The world's liveliness as this robot sees it: ``seen`` once, ``alive`` now, ``lost_at`` [s];
+    ``last_lost_wall`` [s since the epoch]: when its token last went, kept after it came back (so a
+    launcher that could not reach us meanwhile still learns when we saw the world go)."""
 
     seen: bool = False
     alive: bool = False
     lost_at: float | None = None
+    last_lost_wall: float | None = None
 
-    def update(self, alive: bool, now: float, done: bool, step: int) -> str | None:
-        """The token came or went at ``now``; returns the line to log, if any."""
+    def update(self, alive: bool, now: float, done: bool, step: int, wall: float | None = None) -> str | None:
+        """The token came or went at ``now`` (monotonic [s]; ``wall``: the same instant since the
+        epoch); returns the line to log, if any."""
+        if not alive and self.alive and wall is not None:
+            self.last_lost_wall = wall
         line = None
         if alive and self.seen and self.lost_at is not None:
             line = f"world is back (was gone {now - self.lost_at:.1f} s)"

@@ -153,7 +153,8 @@ class RobotNode:
         elif isinstance(event, GraphIn):
             self.inbox.take_graph(event)
         elif isinstance(event, WorldToken):
-            line = self.world.update(event.alive, time.monotonic(), self.is_done(), self.core.recorder.step)
+            line = self.world.update(event.alive, time.monotonic(), self.is_done(), self.core.recorder.step,
+                                     time.time())
             if line:
                 self._log(line)
         elif isinstance(event, WorldProbeReply):

@@ -67,7 +67,8 @@ def robot_status(node, now: float):
     """The robot's ``Status`` (see ``protocol.messages.Status``) from a RobotNode's parts.
 
     extra: done, world_step, steps, fusion_rounds, fusion_waits_timed_out, archive_queries,
-    world_alive, lost (comma-separated lost peers), unverified (live tokens not yet heard
+    world_alive, world_lost_at (when the world's token last went [s since the epoch], or None),
+    lost (comma-separated lost peers), unverified (live tokens not yet heard
     from; not in peers_alive), fused_with (robots of the last fusion round),
     checkpoint_step, old_frames (frames of steps already applied or buffered: replays,
     archive duplicates; dropped, not rejected), rejoins (new sessions this process
@@ -87,6 +88,7 @@ def robot_status(node, now: float):
     extra = {"done": node.is_done(), "world_step": newest, "steps": cfg.steps,
              "fusion_rounds": fw.rounds, "fusion_waits_timed_out": fw.waits_timed_out,
              "archive_queries": node.link.archive_queries, "world_alive": bool(node.world.alive),
+             "world_lost_at": None if node.world.last_lost_wall is None else round(node.world.last_lost_wall, 3),
              "lost": ",".join(lost), "unverified": ",".join(unverified), "fused_with": ",".join(fw.fused_with),
              "checkpoint_step": node.checkpoint_step, "old_frames": loop.old_frames,
              "rejoins": node.rejoins, "seq_reanchored": inbox.admission.reanchored,

@@ -200,7 +200,8 @@ class Watcher:
             update(self.world_step)
             if self.chaos is not None:
                 self.chaos.tick(time.monotonic())
-                for ev in self.chaos.fire_due(self.world_step, self.children, self.live_robots(), time.monotonic()):
+                for ev in self.chaos.fire_due(self.world_step, self.children, self.live_robots(),
+                                              time.monotonic(), time.time()):
                     self.say(f"chaos: {ev.spec.text()} at world step {ev.fired_step}")
                     announce(self.session, self.swarm, ev)
             self._keep_truth()

@@ -111,7 +111,8 @@ def _fused_with(res: RunResult, rid: str) -> set[str]:
 def meetings(res: RunResult) -> dict:
     """Who never met: ``never_fused`` robot pairs (neither fused the other's map: no
     ``first_fused_step`` and not in each other's final fused maps), ``isolated_robots``
-    (fused no other robot's map at all: no live peer the whole run) and one warning line
+    (fused no other robot's map at all: no peer's map was there at any of its fusion rounds; it
+    may still have met one after its last round) and one warning line
     each. Pairs and robots are the honest ones of a run with fusion and >= 2 robots."""
     honest = sorted(next(iter(res.fused_curves.values())).keys()) if res.fused_curves else []
     ids = res.scenario.robot_ids()
@@ -124,7 +125,8 @@ def meetings(res: RunResult) -> dict:
                    if p not in res.first_fused_step and b not in met[a] and a not in met[b])
     fused_pairs = [pairs[p] for p in res.first_fused_step if p in pairs]
     isolated = [r for r in honest if not met[r] and all(r not in pair for pair in fused_pairs)]
-    warnings = [f"{r} fused no other robot's map in the whole run: it never had a live peer" for r in isolated]
+    warnings = [f"{r} fused no other robot's map in the whole run: no peer's map reached any of its fusion "
+                f"rounds" for r in isolated]
     warnings += [f"{pairs[p][0]} and {pairs[p][1]} never fused each other's maps" for p in never
                  if not set(pairs[p]) & set(isolated)]
     return {"never_fused": never, "isolated_robots": isolated, "warnings": warnings}
