@@ -86,6 +86,10 @@ class RobotResult(Message):
     first_fused: dict[Name, Uint] = Field(default_factory=dict)
     #: the robot's peer-trust changes in order (``swarm.core.robot.trust_change``: peer, step, from, to, ...)
     trust_events: list[dict[EventKey, EventVal]] = Field(default_factory=list, max_length=100_000)
+    #: unknown starts: the robot's ``swarm.core.align_swarm.SwarmAlignment.report()`` as JSON text (its
+    #: accepted transforms, events, rounds, cycle failures); None with known starts. Read by
+    #: ``swarm.node.collect.alignment_reports``, which drops a document it cannot read.
+    alignment: str | None = Field(default=None, max_length=8_000_000)
 
     def _bound(self) -> dict[str, int]:
         return {"F": len(self.methods), "C": len(self.final_robots)}

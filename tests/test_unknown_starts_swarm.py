@@ -2,7 +2,8 @@
 processes on tcp/127.0.0.1, explicit free ports, multicast scouting off: ``cslam up`` does this).
 
 Local maps bit for bit; fused maps within 1e-6 m (the known, unexplained difference of
-``tests/test_swarm_nodes.py``). The robots align by ids (``cslam up`` has no --association).
+``tests/test_swarm_nodes.py``); metrics.json's alignment blocks equal simulate's (the robots send
+their alignment reports in their results). The robots align by ids (``cslam up`` has no --association).
 """
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import sys
 import numpy as np
 
 from sim.scenario import scenario_from_dict
+from swarm.report.alignment import alignment_metrics
 from swarm.run.simulate import simulate
 from tests.test_swarm_nodes import _kill_all
 from tests.test_unknown_starts import SEED, close_pair
@@ -43,5 +45,8 @@ def test_up_lockstep_unknown_starts_equals_simulate(tmp_path):
             assert np.array_equal(got[f"fused_{method}_{rid}_ids"], f.ids)
             np.testing.assert_allclose(got[f"fused_{method}_{rid}_xy"], f.positions, rtol=0, atol=1e-6)
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["known_starts"] is False and "alignment_note" in metrics
+    assert metrics["known_starts"] is False and "alignment_note" not in metrics
+    want = alignment_metrics(res)  # the robots' alignment reports travel in their RobotResults
+    for key in ("alignment", "wrong_alignments", "alignments_outside_target", "alignment_cycle_failures"):
+        assert metrics[key] == want[key], key
     assert metrics["first_fused_step"]["r1-r2"] >= res.alignment["r1"]["pairs"]["r1->r2"]["accepted_step"]

@@ -10,6 +10,7 @@ trajectories are cut there and the fusion rounds are those every robot recorded.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 
 import numpy as np
@@ -80,7 +81,26 @@ def run_result(sc: Scenario, seed: int, results: dict[str, RobotResult], truth: 
     sc = dataclasses.replace(sc, robots=tuple(r for r in sc.robots if r.id in ids),
                              faults=tuple(f for f in sc.faults if f.robot in ids))
     traj_true = {r: np.asarray(truth.traj[truth.robots.index(r)])[:sc.steps + 1] for r in ids}
-    return build_run_result(sc, seed, records, traj_true, np.asarray(truth.landmarks), methods)
+    res = build_run_result(sc, seed, records, traj_true, np.asarray(truth.landmarks), methods)
+    if not sc.known_starts:
+        res.alignment = alignment_reports({r: results[r] for r in ids})
+    return res
+
+
+def alignment_reports(results: dict[str, RobotResult]) -> dict[str, dict] | None:
+    """robot -> its ``SwarmAlignment.report()`` from the results' ``alignment`` JSON, as
+    ``simulate`` keeps them in ``RunResult.alignment``; a robot whose document is missing or not
+    of that shape is left out; None if none is readable."""
+    out = {}
+    for rid, r in results.items():
+        try:
+            rep = json.loads(r.alignment) if r.alignment is not None else None
+        except ValueError:
+            rep = None
+        if isinstance(rep, dict) and isinstance(rep.get("pairs"), dict) and isinstance(rep.get("events"), list) \
+                and isinstance(rep.get("cycle_failures"), int):
+            out[rid] = rep
+    return out or None
 
 
 def lost_local(r: RobotResult, truth: TruthLog) -> dict:

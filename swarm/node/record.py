@@ -1,6 +1,8 @@
 """A robot's ``RobotRecord`` on the wire: ``protocol.results.RobotResult`` and back."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from protocol.results import RobotResult
@@ -13,9 +15,11 @@ def _cat(parts: list[np.ndarray], shape: tuple[int, ...], dtype) -> np.ndarray:
     return np.concatenate(parts).astype(dtype) if parts else np.zeros((0,) + shape, dtype=dtype)
 
 
-def result_message(rec: RobotRecord, methods: tuple[str, ...], step: int, done: bool) -> RobotResult:
+def result_message(rec: RobotRecord, methods: tuple[str, ...], step: int, done: bool,
+                   alignment: dict | None = None) -> RobotResult:
     """The RobotResult of ``rec`` (fused maps of every round of ``methods``; the final fused maps
-    that share the robots of the first one, as the message holds one robot list)."""
+    that share the robots of the first one, as the message holds one robot list); ``alignment``:
+    the robot's ``SwarmAlignment.report()`` (unknown starts), sent as JSON."""
     steps, fl = rec.steps, rec.final_local
     counts, ids, xy = [], [], []
     for m in methods:
@@ -47,7 +51,8 @@ def result_message(rec: RobotRecord, methods: tuple[str, ...], step: int, done: 
         final_fused_xy=_cat([f.positions for f in lasts], (2,), np.float64),
         final_fused_weights=_cat([f.weights for f in lasts], (len(robots),), np.float64),
         final_fused_iterations=_cat([f.iterations for f in lasts], (), np.int64),
-        first_fused=dict(rec.first_fused), trust_events=[dict(e) for e in rec.trust_events])
+        first_fused=dict(rec.first_fused), trust_events=[dict(e) for e in rec.trust_events],
+        alignment=None if alignment is None else json.dumps(alignment, separators=(",", ":")))
 
 
 def unpack_result(r: RobotResult) -> RobotRecord:

@@ -176,7 +176,9 @@ class RobotNode:
             if event.kind is QueryKind.STATUS:
                 msg, key = robot_status(self, time.monotonic()), keys.status(sw, me)
             else:
-                msg, key = result_message(rec.record(), self.cfg.methods, rec.step, self.is_done()), result_key(sw, me)
+                align = self.core.alignment.report() if self.core.alignment is not None else None
+                msg = result_message(rec.record(), self.cfg.methods, rec.step, self.is_done(), align)
+                key = result_key(sw, me)
             payload = encode(msg)
             query.reply(key, payload)
             self.counters.outbound(len(payload))

@@ -112,14 +112,14 @@ def shape_metrics(res) -> dict:
 
 def alignment_metrics(res) -> dict:
     """The blocks of the module docstring for ``res`` (``swarm.run.result.RunResult``); only
-    ``known_starts`` when starts are known, and a note when the run did not collect alignments
-    (``cslam up``: the robots' results do not carry them)."""
+    ``known_starts`` when starts are known, and a note when the run has no alignment reports
+    (a ``cslam up`` run whose robots' results carried none that could be read)."""
     sc = res.scenario
     out: dict = {"known_starts": bool(sc.known_starts), "shape_rmse_m": shape_metrics(res)}
     if sc.known_starts:
         return out
     if res.alignment is None:
-        out["alignment_note"] = "alignment state is not collected from robot processes"
+        out["alignment_note"] = "no robot's alignment report could be read"
         return out
     starts = {s.id: s.start for s in sc.robots}
     ids = sc.robot_ids()
