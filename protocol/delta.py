@@ -71,10 +71,12 @@ class MapEncoder:
     ``fulls`` / ``deltas`` count the updates made.
     """
 
-    def __init__(self, robot: str, epoch: int, full_every: int = FULL_EVERY, quantise: bool = False) -> None:
+    def __init__(self, robot: str, epoch: int, full_every: int = FULL_EVERY, quantise: bool = False,
+                 frame: str = "shared") -> None:
         if full_every < 1:
             raise ValueError("full_every must be >= 1")
         self.robot, self.epoch, self.full_every, self.quantise = robot, epoch, full_every, quantise
+        self.frame = frame  # ``protocol.messages.MapFrame`` of every update
         self.fulls = self.deltas = 0
         self._base: _Base | None = None
         self._since = 0
@@ -90,7 +92,8 @@ class MapEncoder:
         c = compact(m.positions, m.covariances, exact=not self.quantise)
         ids, first_seen = np.asarray(m.ids, np.int64), np.asarray(m.first_seen, np.int64)
         head = {"robot": self.robot, "step": step, "seq": seq, "t": float(t), "epoch": self.epoch,
-                "pose": np.asarray(pose, np.float64), "weights": np.asarray(m.weights, np.float64)}
+                "pose": np.asarray(pose, np.float64), "weights": np.asarray(m.weights, np.float64),
+                "frame": self.frame}
         full = _update(head, ids, first_seen, c)
         n = len(head["weights"])
         positions, _ = expand(c, n)
@@ -186,4 +189,4 @@ class MapDecoder:
 def _summary(u: MapUpdate, ids, first_seen, positions, cov) -> MapSummary:
     """The MapSummary of update ``u``'s header with these landmarks."""
     return MapSummary(robot=u.robot, step=u.step, seq=u.seq, t=u.t, pose=u.pose, weights=u.weights,
-                      ids=ids, first_seen=first_seen, positions=positions, covariances=cov)
+                      ids=ids, first_seen=first_seen, positions=positions, covariances=cov, frame=u.frame)

@@ -18,7 +18,7 @@ import numpy as np
 from protocol.base import ArraySpec, Message, fail
 from protocol.compact import MAX_EXP, RAW, Compact, distinct_positions, expand
 from protocol.errors import BAD_WEIGHTS, NON_FINITE, SCHEMA, SHAPE
-from protocol.messages import WEIGHT_SUM_TOL, Name, Uint
+from protocol.messages import WEIGHT_SUM_TOL, MapFrame, Name, Uint
 
 __all__ = ["MapUpdate"]
 
@@ -67,6 +67,7 @@ class MapUpdate(Message):
     offsets: _arr("int16", "U", 2)
     raw: _arr("float32", "V", 2)
     dropped: _arr("int64", "D")
+    frame: MapFrame = "shared"  # as ``MapSummary.frame``
 
     #: the codec bounds L * N * 2 (the expanded positions) by ``Limits.max_array_elems``
     expands: ClassVar[tuple[str | int, ...]] = ("L", "N", 2)

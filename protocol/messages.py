@@ -26,6 +26,9 @@ __all__ = [
 
 NAME_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
 Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
+#: a map's frame: "shared" the swarm's common start frame (known starts), "local" the robot's own
+#: start frame (``--unknown-starts``: its filter started at the origin; docs/alignment.md)
+MapFrame = Literal["shared", "local"]
 Uint = Annotated[int, Field(ge=0, le=2**63 - 1)]
 NonNeg = Annotated[float, Field(ge=0.0)]
 Pair = Annotated[list[Name], Field(min_length=2, max_length=2)]
@@ -88,7 +91,7 @@ class MapSummary(Message):
     ids (L,) int64 sorted unique >= 0; first_seen (L,) int64 step, 0 <= first_seen <= step;
     positions (L, N, 2) float32 per-particle landmark xy [m];
     covariances (L, 2, 2) float32 particle-weighted mean covariance [m^2]. L may be 0.
-    seq >= 0 strictly increasing per robot (checked by ``protocol.guard``).
+    seq >= 0 strictly increasing per robot (checked by ``protocol.guard``); frame : ``MapFrame``.
     """
 
     kind: Literal["map_summary"] = "map_summary"
@@ -102,6 +105,7 @@ class MapSummary(Message):
     first_seen: _arr("int64", "L")
     positions: _arr("float32", "L", "N", 2)
     covariances: _arr("float32", "L", 2, 2)
+    frame: MapFrame = "shared"
 
     def _check(self) -> None:
         w = self.weights

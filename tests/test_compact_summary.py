@@ -203,15 +203,34 @@ def test_decoder_rejects_a_delta_that_does_not_fit_its_base():
         assert getattr(err.value, "reason", None) == reason
 
 
-def _inbox(robot: str, scenario) -> tuple[PeerInbox, list, Counters]:
+def _inbox(robot: str, scenario, known_starts: bool = True) -> tuple[PeerInbox, list, Counters]:
     got, counters = [], Counters(robot)
     core = SimpleNamespace(on_peer_map=lambda peer, step, m: got.append((peer, step, m)))
-    return PeerInbox(SimpleNamespace(robot=robot, swarm="s1", scenario=scenario), core, counters), got, counters
+    cfg = SimpleNamespace(robot=robot, swarm="s1", scenario=scenario, core=SimpleNamespace(known_starts=known_starts))
+    return PeerInbox(cfg, core, counters), got, counters
+
+
+def test_maps_say_their_frame_and_a_robot_of_the_other_mode_is_not_fused(rounds):
+    """--unknown-starts summaries say "local" (both wires); a robot with known starts ignores them."""
+    scenario = SimpleNamespace(comm_range=None, robot_ids=lambda: ["r1", "r2"])
+    step, maps, poses = rounds[-1]
+    for wire in (MapWire.SUMMARY, MapWire.COMPACT):
+        cfg = SimpleNamespace(robot="r1", swarm="s1", scenario=scenario, map_wire=wire,
+                              core=SimpleNamespace(known_starts=False))
+        link, sent = RobotLink(None, cfg, Counters("r1")), []
+        link.map_pub = SimpleNamespace(put=sent.append)
+        link.put_map(MapOut(step, step * 0.025, poses["r1"], maps["r1"], True))
+        assert decode(sent[0]).frame == "local", wire
+        for known, kept in ((True, 0), (False, 1)):
+            inbox, got, counters = _inbox("r2", scenario, known_starts=known)
+            inbox.take_map(PeerMapIn(keys.map_summary("s1", "r1"), sent[0]))
+            assert len(got) == kept and counters.rejected.get("frame_mismatch", 0) == 1 - kept, (wire, known)
 
 
 def test_link_publishes_updates_and_inbox_rebuilds_the_maps(rounds):
     scenario = SimpleNamespace(comm_range=None, robot_ids=lambda: ["r1", "r2"])
-    cfg = SimpleNamespace(robot="r1", swarm="s1", scenario=scenario, map_wire=MapWire.COMPACT)
+    cfg = SimpleNamespace(robot="r1", swarm="s1", scenario=scenario, map_wire=MapWire.COMPACT,
+                          core=SimpleNamespace(known_starts=True))
     link, sent = RobotLink(None, cfg, Counters("r1")), []
     link.map_pub = SimpleNamespace(put=sent.append)
     fulls = []

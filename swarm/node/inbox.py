@@ -3,7 +3,9 @@
 One job: deciding what of the peers reaches the core. Runs on the main thread (Zenoh
 callbacks only enqueue). Membership comes from evidence: only the scenario's robots
 are peers; a liveliness token alone makes a peer *unverified* until its first valid
-summary; a peer that withdrew its token having never sent one is forgotten, not lost.
+summary; a peer that withdrew its token having never sent one is forgotten, not lost. A map
+in another frame than ours (``MapSummary.frame``: a robot run with the other start mode) is
+ignored (``frame_mismatch``).
 With a comm range, a peer's map of step k is kept only if the world's CommGraph of
 step k links us (else counted as ``out_of_range``), as the in-process delivery decides.
 """
@@ -36,6 +38,7 @@ class PeerInbox:
         self.maps = MapDecoder()  # the peers' full MapUpdates: the bases of their deltas
         self.graphs = CommGraphs(cfg.robot) if cfg.scenario.comm_range is not None else None
         self.members = frozenset(cfg.scenario.robot_ids()) - {cfg.robot}
+        self.frame = "shared" if cfg.core.known_starts else "local"  # the MapFrame our peers' maps must have
         self.verified: set[str] = set()  # peers that sent at least one valid summary
         self._pending: list[MapSummary] = []
         self._gone: set[str] = set()
@@ -64,6 +67,9 @@ class PeerInbox:
             return
         if m.robot not in self.members:
             self.counters.ignore("not_a_member")
+            return
+        if m.frame != self.frame:  # a robot of the other mode (known / unknown starts): not fusable
+            self.counters.ignore("frame_mismatch")
             return
         self.verified.add(m.robot)
         if self.graphs is None:

@@ -42,7 +42,8 @@ class RobotLink:
         self.session, self.cfg, self.counters = session, cfg, counters
         self.map_seq = self.fused_seq = self.archive_queries = 0
         self.latest_map: bytes | None = None  # the full MapUpdate of our last summary (answers map queries)
-        self.map_encoder = MapEncoder(cfg.robot, secrets.randbits(63))  # force_full() when a peer (re)joins
+        self.frame = "shared" if cfg.core.known_starts else "local"  # what our summaries say (MapFrame)
+        self.map_encoder = MapEncoder(cfg.robot, secrets.randbits(63), frame=self.frame)  # force_full() on (re)join
         self._truth: np.ndarray | None = None
         self._admission = Admission(cfg.swarm)
         self._stack = contextlib.ExitStack()
@@ -98,7 +99,7 @@ class RobotLink:
                          pose=np.asarray(o.pose, np.float64), weights=np.asarray(m.weights, np.float64),
                          ids=np.asarray(m.ids, np.int64), first_seen=np.asarray(m.first_seen, np.int64),
                          positions=np.ascontiguousarray(m.positions, np.float32),
-                         covariances=np.ascontiguousarray(m.covariances, np.float32))
+                         covariances=np.ascontiguousarray(m.covariances, np.float32), frame=self.frame)
         self.map_seq += 1
         self.latest_map = encode(msg)
         self._put(self.map_pub, self.latest_map)
