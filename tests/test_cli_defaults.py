@@ -42,8 +42,22 @@ def test_the_world_given_no_flags_waits_as_its_config_says():
     assert flags == {k: want[k] for k in flags}
 
 
+def test_up_gives_its_robots_the_robot_defaults():
+    """``cslam up`` passes each robot --fusion, --checkpoint-every, --peer-ttl, --map-wire, --feedback
+    and --trust: given no flags, the values ``cslam robot`` and the configs default to."""
+    up = build_parser().parse_args(["up"])
+    robot = build_parser().parse_args(["robot", "--id", "r1"])
+    flags = ("fusion", "checkpoint_every", "peer_ttl", "map_wire", "feedback", "trust")
+    assert {f: getattr(up, f) for f in flags} == {f: getattr(robot, f) for f in flags}
+    assert up.checkpoint_every == defaults(RobotConfig)["checkpoint_every"]
+    assert up.map_wire == defaults(RobotConfig)["map_wire"].value
+    assert up.peer_ttl == defaults(CoreConfig)["peer_ttl_s"]
+
+
 @pytest.mark.parametrize("command, flag, enum", [
     ("robot", "--association", Association), ("simulate", "--association", Association),
-    ("robot", "--map-wire", MapWire), ("robot", "--feedback", Feedback), ("simulate", "--feedback", Feedback)])
+    ("robot", "--map-wire", MapWire), ("up", "--map-wire", MapWire), ("robot", "--feedback", Feedback),
+    ("simulate", "--feedback", Feedback), ("up", "--feedback", Feedback), ("record", "--feedback", Feedback),
+    ("evaluate", "--feedback", Feedback)])
 def test_choices_are_the_enums_values(command, flag, enum):
     assert choices(command, flag) == [m.value for m in enum]

@@ -22,7 +22,7 @@ import json
 
 from protocol.keys import BadName
 from sim.builtins import resolve
-from swarm.cli.common import DEFAULT_SWARM
+from swarm.cli.common import DEFAULT_SWARM, ROBOTS_METAVAR, SCENARIO_HELP, HelpFormatter
 from swarm.cli.errors import UsageError
 
 DEFAULT_SCENARIO = "paper-square"
@@ -30,19 +30,25 @@ DEFAULT_SCENARIO = "paper-square"
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    p = sub.add_parser("certs", help="make TLS certificates, passwords and the access policy for --secure")
+    p = sub.add_parser("certs", help="make TLS certificates, passwords and the access policy for --secure",
+                       description="Write the key material of a secured swarm into DIR: a CA, a certificate and "
+                                   "key per node (each robot, world, cli and each router), per-node user/password "
+                                   "files, the user/password dictionary and the access-control policy (keys and "
+                                   "credentials mode 0600). Every node then runs with --secure DIR. Refuses to "
+                                   "overwrite existing material unless --force; prints one JSON line.",
+                       formatter_class=HelpFormatter)
     p.add_argument("dir", metavar="DIR", help="directory to write the material to")
     who = p.add_mutually_exclusive_group()
-    who.add_argument("--robots", default=None, help="comma-separated robot ids (default: the scenario's)")
+    who.add_argument("--robots", default=None, metavar=ROBOTS_METAVAR,
+                     help="comma-separated robot ids (default: the scenario's)")
     who.add_argument("--scenario", default=None,
-                     help=f"take the robot ids of this built-in scenario or JSON file (default {DEFAULT_SCENARIO})")
+                     help=f"take the robot ids of this scenario: {SCENARIO_HELP} (default: {DEFAULT_SCENARIO})")
     p.add_argument("--routers", default=None, metavar="R1,R2",
                    help="comma-separated router ids, one per site (`cslam router --id R --secure DIR`); "
                         "node names like robot ids (1-32 of [A-Za-z0-9_-]), distinct from the robots and from "
                         "the reserved names world and cli. A router may carry every node's messages "
-                        "(docs/multisite.md). Default: one router named `router`")
-    p.add_argument("--swarm", default=DEFAULT_SWARM,
-                   help=f"swarm the access policy is written for (default {DEFAULT_SWARM})")
+                        "(docs/multisite.md) (default: one router named `router`)")
+    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm the access policy is written for")
     p.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
                    help="extra subject alternative name for every certificate (repeatable)")
     p.add_argument("--force", action="store_true", help="overwrite existing material")

@@ -17,15 +17,25 @@ from swarm.node.config import LOCKSTEP, REALTIME, Pace
 
 PACES = "realtime | <factor> | lockstep"
 DEFAULT_SWARM = "cslam"  # the swarm (key prefix) of every command given no --swarm
+SCENARIO_HELP = f"built-in name ({', '.join(builtin_names())}) or JSON file"  # what --scenario takes
+ROBOTS_METAVAR = "R1,R2,..."  # --robots of every command
+NODE_FUSION = "mp,tmp"  # --fusion of `cslam robot` and `cslam up`: the paper's two rules
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Every default in --help, once: not for flags, None, or a help text that already says it."""
+    """Every default in --help, once: not for None, False, an empty list (``append``), a flag
+    that takes no value, or a help text that already says it; a ``--x/--no-x`` pair's as the
+    flag it defaults to."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        flag = action.default is None or action.default is False or action.default is True
-        if "default" in text or flag or action.default is argparse.SUPPRESS or not action.option_strings:
+        d = action.default
+        if "default" in text or not action.option_strings or d is None or d is False or d is argparse.SUPPRESS:
+            return text
+        if isinstance(action, argparse.BooleanOptionalAction):
+            flag = next((o for o in action.option_strings if o.startswith("--no-") != bool(d)), None)
+            return text + f" (default: {flag})" if flag else text
+        if action.nargs == 0 or (isinstance(d, (list, tuple)) and not d):
             return text
         return text + " (default: %(default)s)"
 
@@ -34,8 +44,7 @@ def run_parent() -> argparse.ArgumentParser:
     """The parent parser of every command that runs a scenario or a dataset."""
     p = argparse.ArgumentParser(add_help=False)
     g = p.add_argument_group("run")
-    g.add_argument("--scenario", default="paper-square",
-                   help=f"built-in name ({', '.join(builtin_names())}) or JSON file")
+    g.add_argument("--scenario", default="paper-square", help=SCENARIO_HELP)
     g.add_argument("--seed", type=int, default=1, help="random seed")
     g.add_argument("--steps", type=int, default=None,
                    help="override the scenario's step count (default: the scenario's)")
@@ -44,7 +53,7 @@ def run_parent() -> argparse.ArgumentParser:
     g.add_argument("--dataset", default=None, metavar="mrclam:DIR",
                    help="replay a real dataset (UTIAS MRCLAM run folder, see `cslam data`) instead of a scenario")
     g.add_argument("--duration", type=float, default=None, help="dataset: replay only the first SECONDS (default: all)")
-    g.add_argument("--robots", default=None, metavar="R1,R2,...",
+    g.add_argument("--robots", default=None, metavar=ROBOTS_METAVAR,
                    help="dataset: replay only these robots (default: all; every node of a run needs the same list)")
     return p
 

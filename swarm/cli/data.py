@@ -15,6 +15,7 @@ from typing import Self, TextIO
 from sim.mrclam import DatasetError
 from sim.mrclam_fetch import (ARCHIVE_NAME, PUBLIC_BASE_URL, SITE_URL, TIMEOUT_S, FetchError, fetch_run, is_complete,
                               target_dir)
+from swarm.cli.common import HelpFormatter
 
 PLAIN_EVERY_S = 3.0
 
@@ -22,13 +23,15 @@ PLAIN_EVERY_S = 3.0
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register ``data`` and its ``mrclam`` sub-subcommand."""
     p = sub.add_parser("data", help="download a public dataset (UTIAS MRCLAM)",
-                       description="Download public datasets into the layout cslam reads.")
+                       description="Download public datasets into the layout cslam reads.",
+                       formatter_class=HelpFormatter)
     dsub = p.add_subparsers(dest="dataset", required=True, metavar="DATASET")
     m = dsub.add_parser(
         "mrclam", help="fetch one run of the UTIAS MRCLAM dataset",
         description=f"Fetch run RUN (1-9) of the UTIAS Multi-Robot Cooperative Localization and Mapping "
                     f"dataset ({SITE_URL}; cite Leung et al., IJRR 30(8), 2011), check it and unpack it to "
-                    f"DIR/DatasetRUN. Then: cslam simulate --dataset mrclam:DIR/DatasetRUN")
+                    f"DIR/DatasetRUN. Then: cslam simulate --dataset mrclam:DIR/DatasetRUN",
+        formatter_class=HelpFormatter)
     m.add_argument("run_number", type=int, metavar="RUN", help="run number, 1-9")
     m.add_argument("dir", metavar="DIR", help="parent folder (created if needed); the run goes to DIR/DatasetRUN")
     m.add_argument("--from", dest="source", metavar="ZIP_OR_URL", default=None,

@@ -15,27 +15,60 @@ from __future__ import annotations
 import argparse
 import sys
 
+from protocol.codec import decode
+from protocol.errors import ProtocolError
+from swarm.cli.common import (ROBOTS_METAVAR, SCENARIO_HELP, HelpFormatter, dataset_plan, parse_fault, scenario,
+                              with_fault)
+from swarm.cli.errors import UsageError
+from swarm.core.faults import Fault, FaultKind
+from swarm.core.feedback import Feedback
+from swarm.report.files import prepare_dir
+from swarm.report.table import print_summary
+
 DEFAULT_SEED = 1  # cslam up's, world's and robot's default
 _RUN_FLAGS = ("scenario", "seed", "steps", "fuse_every", "dataset", "duration", "robots")
+_FEEDBACK = tuple(f.value for f in Feedback)  # the robots' --feedback choices
+_TRUST = ("on", "off")  # the robots' --trust choices
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    p = sub.add_parser("evaluate", help="metrics and plots of a recorded run (cslam record) from the recording alone")
+    p = sub.add_parser("evaluate", help="metrics and plots of a recorded run (cslam record) from the recording alone",
+                       description="A recorded run's metrics.json, TUM trajectories, CSV maps and plots (what "
+                                   "`cslam up` writes except status.json, maps.npz, logs/) from the recording "
+                                   "alone: the run is the one its cslam.run metadata describes (the flags `cslam "
+                                   "record` was given; `cslam up --record` gives them all), a flag given here "
+                                   "wins; the step count comes from the recorded truth, the fusion methods from "
+                                   "the recorded results.",
+                       formatter_class=HelpFormatter)
     p.add_argument("recording", metavar="FILE.mcap", help="a recording made by cslam record")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     g = p.add_argument_group("run (default: the recording's metadata)")
-    g.add_argument("--scenario", default=None, help="built-in name or JSON file")
-    g.add_argument("--seed", type=int, default=None, help="random seed")
-    g.add_argument("--steps", type=int, default=None, help="step count override")
-    g.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds")
-    g.add_argument("--dataset", default=None, metavar="mrclam:DIR", help="the dataset of a dataset run")
-    g.add_argument("--duration", type=float, default=None, help="dataset: seconds replayed")
-    g.add_argument("--robots", default=None, help="dataset: robots run")
-    g.add_argument("--fault", action="append", default=[], metavar="RID=SPEC", help="as cslam up --fault")
-    g.add_argument("--feedback", choices=("off", "ci"), default=None, help="the robots' --feedback (metrics.json)")
-    g.add_argument("--trust", choices=("on", "off"), default=None, help="the robots' --trust (metrics.json)")
+    g.add_argument("--scenario", default=None,
+                   help=f"{SCENARIO_HELP} (default: the recording's, else the world's recorded Status)")
+    g.add_argument("--seed", type=int, default=None,
+                   help=f"random seed (default: the recording's, else the world's recorded Status, "
+                        f"else {DEFAULT_SEED})")
+    g.add_argument("--steps", type=int, default=None,
+                   help="step count override (default: the recording's; scenario runs take the recorded "
+                        "truth's step count)")
+    g.add_argument("--fuse-every", type=int, default=None,
+                   help="steps between fusion rounds (default: the recording's, else the scenario's)")
+    g.add_argument("--dataset", default=None, metavar="mrclam:DIR",
+                   help="the dataset of a dataset run (default: the recording's, else none: a scenario run)")
+    g.add_argument("--duration", type=float, default=None,
+                   help="dataset: seconds replayed (default: the recording's, else all)")
+    g.add_argument("--robots", default=None, metavar=ROBOTS_METAVAR,
+                   help="dataset: robots run (default: the recording's, else all)")
+    g.add_argument("--fault", action="append", default=[], metavar="RID=SPEC",
+                   help="as cslam up --fault, added to the recording's; repeatable (default: the recording's)")
+    g.add_argument("--feedback", choices=_FEEDBACK, default=None,
+                   help="the robots' --feedback, for metrics.json (default: the recording's, else the robots' "
+                        "recorded Status)")
+    g.add_argument("--trust", choices=_TRUST, default=None,
+                   help="the robots' --trust, for metrics.json (default: the recording's, else the robots' "
+                        "recorded Status)")
     p.set_defaults(run=run)
     return p
 
@@ -46,8 +79,6 @@ def _convert(name: str, text: str):
 
 def run_namespace(args, rec) -> argparse.Namespace:
     """The run's flags: this command's, else the recording's metadata, else the world's Status."""
-    from swarm.cli.errors import UsageError
-
     ns = argparse.Namespace()
     for name in _RUN_FLAGS:
         value = getattr(args, name)
@@ -74,14 +105,12 @@ def robot_flags(args, rec, statuses: dict[str, str]) -> dict[str, str]:
     else the recording's metadata, else ``statuses`` (what the robots' Status said); unknown
     ones are left out, with a note on stderr."""
     out = {}
-    for flag, field, choices in (("feedback", "feedback", ("off", "ci")), ("trust", "peer_trust", ("on", "off"))):
+    for flag, field, choices in (("feedback", "feedback", _FEEDBACK), ("trust", "peer_trust", _TRUST)):
         value = getattr(args, flag, None) or rec.meta.get(flag) or statuses.get(field)
         if value is None:
             print(f"cslam evaluate: the recording does not say the robots' --{flag} (record with --{flag}, or "
                   f"pass it here): metrics.json has no {field}", file=sys.stderr)
         elif value not in choices:
-            from swarm.cli.errors import UsageError
-
             raise UsageError(f"the recording gives the robots' --{flag} as {value!r:.40}: not one of {choices}")
         else:
             out[field] = value
@@ -91,9 +120,7 @@ def robot_flags(args, rec, statuses: dict[str, str]) -> dict[str, str]:
 def status_flags(path) -> dict[str, str]:
     """``feedback`` / ``peer_trust`` as every recorded robot Status ``extra`` says them (a key the
     robots do not publish, or disagree on, is left out)."""
-    from protocol.codec import decode
-    from protocol.errors import ProtocolError
-    from swarm.node.mcap_record import Kind, Origin, read_entries
+    from swarm.node.mcap_record import Kind, Origin, read_entries  # noqa: PLC0415  lazy: the MCAP layout, ~10 ms
 
     seen: dict[str, set[str]] = {}
     for e in read_entries(path, {Origin.REPLY}, {Kind.STATUS}, log_time_order=False):
@@ -110,9 +137,6 @@ def status_flags(path) -> dict[str, str]:
 
 def _scenario(ns):
     """(scenario, dataset plan or None) of the run flags, faults applied."""
-    from swarm.cli.common import dataset_plan, parse_fault, scenario, with_fault
-    from swarm.cli.errors import UsageError
-
     plan = dataset_plan(ns) if ns.dataset is not None else None
     sc = plan.scenario if plan is not None else scenario(ns)
     for text in ns.fault:
@@ -124,18 +148,13 @@ def _scenario(ns):
 
 
 def _placeholder_fault(robot: str):
-    from swarm.core.faults import Fault, FaultKind
-
     return Fault(robot, FaultKind.OFFSET, dx=0.0, dy=0.0)
 
 
 def run(args) -> int:
     """Load the recording, rebuild the RunResult, write the outputs, print the summary."""
-    from swarm.cli.errors import UsageError
-    from swarm.node.evaluate import RecordingError, fit_scenario, load
-    from swarm.node.mcap_read import RecordingReadError, check
-    from swarm.report.files import prepare_dir
-    from swarm.report.table import print_summary
+    from swarm.node.evaluate import RecordingError, fit_scenario, load  # noqa: PLC0415  lazy: ~0.1 s, `evaluate` only
+    from swarm.node.mcap_read import RecordingReadError, check  # noqa: PLC0415  lazy: the MCAP reader, ~25 ms
 
     try:
         check(args.recording)
@@ -164,9 +183,9 @@ def run(args) -> int:
 def _write(rec, sc, seed: int, out, plots: bool, plan, flags: dict[str, str]):
     """``swarm.node.evaluate.evaluate`` with the robots' flags in the result's extra (metrics.json's
     ``feedback`` / ``peer_trust``, as ``cslam up`` writes them); (metrics, files written)."""
-    from swarm.node.evaluate import run_result
-    from swarm.report.summary import build_metrics
-    from swarm.report.write import write_outputs
+    from swarm.node.evaluate import run_result  # noqa: PLC0415  lazy: as in ``run``
+    from swarm.report.summary import build_metrics  # noqa: PLC0415  lazy: the report, ~0.1 s
+    from swarm.report.write import write_outputs  # noqa: PLC0415  lazy: as build_metrics
 
     res = run_result(rec, sc, seed, plan)
     res.extra = {**res.extra, **flags}

@@ -7,8 +7,9 @@ import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-from sim.builtins import builtin_names, load
-from swarm.cli.common import HelpFormatter, add_feedback_arg, add_unknown_starts_arg, parse_methods, with_starts
+from sim.builtins import load
+from swarm.cli.common import (SCENARIO_HELP, HelpFormatter, add_feedback_arg, add_unknown_starts_arg, parse_methods,
+                              with_starts)
 from swarm.cli.errors import UsageError
 from swarm.cli.progress import progress_bar
 from swarm.core.fusion.types import FusionParams
@@ -22,8 +23,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                                    "tables with 95% intervals, paired per-seed comparisons (wins, Wilcoxon p), "
                                    "the ratio to the batch optimum, and a plot.",
                        formatter_class=HelpFormatter)
-    p.add_argument("--scenario", default="paper-square",
-                   help=f"built-in name ({', '.join(builtin_names())}) or JSON file")
+    p.add_argument("--scenario", default="paper-square", help=SCENARIO_HELP)
     p.add_argument("--seeds", type=int, default=20, help="number of seeds")
     p.add_argument("--first-seed", type=int, default=1, help="first seed")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,

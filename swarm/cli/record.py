@@ -11,34 +11,52 @@ needs nothing but the file; give the ones ``cslam up`` was given (``--feedback``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
 import time
+
+from protocol import keys
+from protocol.zruntime import quiet_zenoh
+from swarm.cli.common import DEFAULT_SWARM, ROBOTS_METAVAR, SCENARIO_HELP, HelpFormatter
+from swarm.cli.errors import UsageError
+from swarm.cli.status import open_first, session_options
+from swarm.cli.zenoh_args import add_zenoh_args
+from swarm.core.feedback import Feedback
+from swarm.report.files import OutputError
 
 DEFAULT_WAIT_S = 20.0
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.zenoh_args import add_zenoh_args
-
-    p = sub.add_parser("record", help="record every message of a running swarm into an MCAP file")
+    p = sub.add_parser("record", help="record every message of a running swarm into an MCAP file",
+                       description="Keep every message of a running swarm (frames, maps, fused maps, StepDone, "
+                                   "CommGraph, liveliness, and the replies to its own Status, truth and result "
+                                   "queries) in an MCAP file, until the world leaves (or --timeout, Ctrl-C); the "
+                                   "file is finished in every case. The run flags are only stored in the file "
+                                   "(metadata cslam.run) so that `cslam evaluate FILE` needs nothing else: give "
+                                   "the ones `cslam up` was given. Connects like `cslam status`.",
+                       formatter_class=HelpFormatter)
     p.add_argument("--out", required=True, metavar="FILE.mcap", help="the recording to write")
-    p.add_argument("--swarm", default="cslam", help="swarm name (key prefix; default cslam)")
+    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name (key prefix)")
     p.add_argument("--timeout", type=float, default=None, help="stop after this many seconds (default: the run's end)")
-    p.add_argument("--wait", type=float, default=DEFAULT_WAIT_S,
-                   help=f"seconds to keep trying to open the session (default {DEFAULT_WAIT_S:g})")
+    p.add_argument("--wait", type=float, default=DEFAULT_WAIT_S, help="seconds to keep trying to open the session")
     p.add_argument("--no-views", action="store_true", help="raw channels only (no JSON view channels for Foxglove)")
     g = p.add_argument_group("run (stored as metadata for cslam evaluate)")
-    for flag, what in (("--scenario", "built-in name or JSON file"), ("--seed", "random seed"),
-                       ("--steps", "step count override"), ("--fuse-every", "steps between fusion rounds"),
-                       ("--dataset", "mrclam:DIR of a dataset run"), ("--duration", "dataset: seconds replayed"),
-                       ("--robots", "dataset: robots run")):
-        g.add_argument(flag, default=None, help=what)
-    g.add_argument("--fault", action="append", default=[], metavar="RID=SPEC", help="as cslam up --fault")
-    g.add_argument("--feedback", choices=("off", "ci"), default=None, help="the robots' --feedback")
-    g.add_argument("--trust", choices=("on", "off"), default=None, help="the robots' --trust")
+    for flag, what, metavar in (("--scenario", SCENARIO_HELP, None), ("--seed", "random seed", None),
+                                ("--steps", "step count override", None),
+                                ("--fuse-every", "steps between fusion rounds", None),
+                                ("--dataset", "the dataset of a dataset run", "mrclam:DIR"),
+                                ("--duration", "dataset: seconds replayed", None),
+                                ("--robots", "dataset: robots run", ROBOTS_METAVAR)):
+        g.add_argument(flag, default=None, metavar=metavar, help=f"{what} (default: not stored)")
+    g.add_argument("--fault", action="append", default=[], metavar="RID=SPEC",
+                   help="as cslam up --fault; repeatable (default: none stored)")
+    g.add_argument("--feedback", choices=[f.value for f in Feedback], default=None,
+                   help="the robots' --feedback (default: not stored)")
+    g.add_argument("--trust", choices=("on", "off"), default=None, help="the robots' --trust (default: not stored)")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -56,12 +74,10 @@ def run_metadata(args) -> dict:
 
 def open_with_retry(args, wait_s: float, stack, note):
     """A session opened like ``cslam status`` does, retried until ``wait_s`` [s]; None if it never opens."""
-    from swarm.cli.status import _open_first, _session_options
-
-    candidates = _session_options(args)
+    candidates = session_options(args)
     deadline = time.monotonic() + wait_s
     while True:
-        opened = _open_first(candidates, lambda _msg: None)
+        opened = open_first(candidates, lambda _msg: None)
         if opened is not None:
             cm, session, _opts = opened
             stack.callback(cm.__exit__, None, None, None)
@@ -73,9 +89,6 @@ def open_with_retry(args, wait_s: float, stack, note):
 
 
 def _checked(args) -> None:
-    from protocol import keys
-    from swarm.cli.errors import UsageError
-
     try:
         keys.check_name(args.swarm, "swarm")
     except keys.BadName as exc:
@@ -86,12 +99,8 @@ def _checked(args) -> None:
 
 def run(args) -> int:
     """Record; 0 if the run's results were collected, 1 otherwise (the file is valid either way)."""
-    import contextlib
-
-    from protocol.zruntime import quiet_zenoh
-    from swarm.node.mcap_record import RUN_METADATA, RecordingWriter
-    from swarm.node.recorder import RecordConfig, RunRecorder
-    from swarm.report.files import OutputError
+    from swarm.node.mcap_record import RUN_METADATA, RecordingWriter  # noqa: PLC0415  lazy: the MCAP layout, ~10 ms
+    from swarm.node.recorder import RecordConfig, RunRecorder  # noqa: PLC0415  lazy: the recorder, ~20 ms, `record` only
 
     _checked(args)
     quiet_zenoh()

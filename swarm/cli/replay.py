@@ -12,35 +12,45 @@ code 2: before anything is published when its ends show it, else where the damag
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
+from pathlib import Path
+
+from protocol import keys
+from protocol.zruntime import quiet_zenoh
+from swarm.cli.common import HelpFormatter
+from swarm.cli.errors import UsageError
+from swarm.cli.record import DEFAULT_WAIT_S, open_with_retry
+from swarm.cli.zenoh_args import add_zenoh_args
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.zenoh_args import add_zenoh_args
-
-    p = sub.add_parser("replay", help="re-publish a recording (cslam record) into a swarm at its recorded pace")
+    p = sub.add_parser("replay", help="re-publish a recording (cslam record) into a swarm at its recorded pace",
+                       description="Play a recording (cslam record) back into a swarm: every recorded published "
+                                   "sample (frames, maps, fused maps, StepDone, CommGraph) is put again, exact "
+                                   "bytes, at --speed times the recorded pace, on its key (the swarm renamed with "
+                                   "--swarm). Unless --no-serve it also answers Status, result and truth-log "
+                                   "queries with the latest recorded replies and replays the liveliness tokens, so "
+                                   "`cslam status` and `cslam view` work on the replayed swarm.",
+                       formatter_class=HelpFormatter)
     p.add_argument("recording", metavar="FILE.mcap", help="a recording made by cslam record")
     p.add_argument("--swarm", default=None, help="publish into this swarm (default: the recorded one)")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="pace factor: 2 = twice as fast, inf = no waiting (default 1)")
+    p.add_argument("--speed", type=float, default=1.0, help="pace factor: 2 = twice as fast, inf = no waiting")
     p.add_argument("--no-serve", action="store_true",
                    help="publish samples only: no recorded query replies, no liveliness tokens")
     p.add_argument("--linger", type=float, default=0.0,
-                   help="seconds to keep answering queries after the last message (default 0)")
-    p.add_argument("--wait", type=float, default=20.0, help="seconds to keep trying to open the session (default 20)")
+                   help="seconds to keep answering queries after the last message")
+    p.add_argument("--wait", type=float, default=DEFAULT_WAIT_S, help="seconds to keep trying to open the session")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
 
 
 def _checked(args) -> None:
-    from pathlib import Path
-
-    from protocol import keys
-    from swarm.cli.errors import UsageError
+    from swarm.node.mcap_read import RecordingReadError, check  # noqa: PLC0415  lazy: the MCAP reader, ~25 ms
 
     if args.swarm is not None:
         try:
@@ -53,8 +63,6 @@ def _checked(args) -> None:
         raise UsageError("--linger must be >= 0")
     if not Path(args.recording).is_file():
         raise UsageError(f"no recording {args.recording}")
-    from swarm.node.mcap_read import RecordingReadError, check
-
     try:
         check(args.recording)
     except RecordingReadError as exc:
@@ -63,11 +71,8 @@ def _checked(args) -> None:
 
 def run(args) -> int:
     """Replay the file; 0 when it was played to the end, 1 if stopped early or no session."""
-    import contextlib
-
-    from protocol.zruntime import quiet_zenoh
-    from swarm.cli.record import open_with_retry
-    from swarm.node.replay import ReplayConfig, Replayer
+    from swarm.node.mcap_read import RecordingReadError  # noqa: PLC0415  lazy: as in ``_checked``
+    from swarm.node.replay import ReplayConfig, Replayer  # noqa: PLC0415  lazy: the replayer, ~10 ms, `replay` only
 
     _checked(args)
     quiet_zenoh()
@@ -87,9 +92,6 @@ def run(args) -> int:
         try:
             summary = player.run()
         except (ValueError, KeyError) as exc:  # damaged part way (RecordingReadError), or not one of ours
-            from swarm.cli.errors import UsageError
-            from swarm.node.mcap_read import RecordingReadError
-
             what = str(exc) if isinstance(exc, RecordingReadError) else f"cannot replay {args.recording}: {exc!r}"
             raise UsageError(f"{what} (stopped after {player.summary.messages} messages)") from None
     note(f"{summary.messages} messages ({summary.payload_bytes} bytes) in {summary.wall_s:.1f} s, "

@@ -36,8 +36,9 @@ import threading
 
 from protocol.transport import open_session, prepare_process
 from protocol.zruntime import quiet_zenoh
-from swarm.cli.common import (HelpFormatter, add_feedback_arg, add_swarm_args, add_unknown_starts_arg, dataset_plan,
-                              on_signals, parse_fault, parse_methods, parse_pace, run_parent, scenario, with_fault)
+from swarm.cli.common import (NODE_FUSION, HelpFormatter, add_feedback_arg, add_swarm_args, add_unknown_starts_arg,
+                              dataset_plan, on_signals, parse_fault, parse_methods, parse_pace, run_parent, scenario,
+                              with_fault)
 from swarm.cli.errors import UsageError
 from swarm.cli.zenoh_args import add_zenoh_args, options_from_args
 from swarm.core.fusion.association import Association
@@ -57,7 +58,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_swarm_args(p)
     p.add_argument("--publish-every", type=int, default=None,
                    help="steps between map publications between rounds (default: only at rounds)")
-    p.add_argument("--fusion", default="mp,tmp", help="comma-separated fusion methods, 'all' or 'none'")
+    p.add_argument("--fusion", default=NODE_FUSION, help="comma-separated fusion methods, 'all' or 'none'")
     p.add_argument("--association", choices=[a.value for a in Association], default=Association.ID.value,
                    help="cross-robot landmark association")
     add_feedback_arg(p)

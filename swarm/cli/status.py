@@ -33,7 +33,7 @@ import time
 from protocol import keys
 from protocol.transport import ErrorCause, TransportError, check_endpoint, open_session
 from protocol.zruntime import quiet_zenoh
-from swarm.cli.common import DEFAULT_SWARM
+from swarm.cli.common import DEFAULT_SWARM, HelpFormatter
 from swarm.cli.errors import UsageError
 from swarm.cli.status_collect import Collected, collect
 from swarm.cli.status_view import console, print_table, render, report
@@ -47,14 +47,20 @@ EXIT_INCOMPLETE = 3
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    p = sub.add_parser("status", help="query a running swarm: every robot's and the world's status")
+    p = sub.add_parser("status", help="query a running swarm: every robot's and the world's status",
+                       description="Ask a running swarm for every node's Status (the world's and each robot's: "
+                                   "step, landmarks, Neff, peers and their map ages, checkpoints) and print a "
+                                   "table, or one JSON object with --json. The swarm is the one `cslam up` runs on "
+                                   "this machine (its registry), else --swarm found by multicast scouting, or "
+                                   "reached through --connect endpoints (client mode, one at a time). Exit code 0: "
+                                   "every node answered; 3: some did not; 1: nothing answered.",
+                       formatter_class=HelpFormatter)
     p.add_argument("--swarm", default=None,
                    help=f"swarm name (key prefix; default: the one `cslam up` runs here, else {DEFAULT_SWARM})")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S,
-                   help=f"seconds to wait for replies (default {DEFAULT_TIMEOUT_S:g})")
+    p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="seconds to wait for replies")
     p.add_argument("--watch", action="store_true", help="redraw the table in place until Ctrl-C")
-    p.add_argument("--interval", type=float, default=1.0, help="--watch: seconds between refreshes (default 1)")
+    p.add_argument("--interval", type=float, default=1.0, help="--watch: seconds between refreshes")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -87,7 +93,7 @@ def resolve_swarm(args) -> None:
         args.secure = entry.secure
 
 
-def _session_options(args) -> list:
+def session_options(args) -> list:
     """The ZenohOptions to try in order (client: one per endpoint); UsageError on bad input."""
     try:
         opts = options_from_args(args)
@@ -103,7 +109,7 @@ def _session_options(args) -> list:
     return [opts]
 
 
-def _open_first(candidates: list, note):
+def open_first(candidates: list, note):
     """Open the first session that works; returns (context manager, session, opts) or None.
 
     An endpoint that cannot be reached is noted and skipped; bad input raises UsageError."""
@@ -144,7 +150,7 @@ def run(args) -> int:
     resolve_swarm(args)
     _check(args)
     t0 = time.monotonic()
-    opened = _open_first(_session_options(args), _note)
+    opened = open_first(session_options(args), _note)
     if opened is None:
         return _finish(args, _empty(), time.monotonic() - t0)
     cm, session, opts = opened

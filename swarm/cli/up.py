@@ -36,11 +36,20 @@ import sys
 import time
 from pathlib import Path
 
+from protocol.transport import free_tcp_port, loopback_endpoint
+from swarm.cli.common import (NODE_FUSION, HelpFormatter, add_feedback_arg, add_swarm_args, add_unknown_starts_arg,
+                              dataset_plan, parse_fault, parse_methods, parse_pace, run_parent, scenario, with_fault)
+from swarm.cli.errors import UsageError
+from swarm.cli.progress import progress_bar
+from swarm.cli.simulate import _optimum
+from swarm.core.peers import PEER_TTL_S
+from swarm.node import registry
+from swarm.node.config import MapWire, RobotConfig
+from swarm.report.files import OutputError, prepare_dir, write_json
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.common import HelpFormatter, add_feedback_arg, add_swarm_args, add_unknown_starts_arg, run_parent
-
     p = sub.add_parser("up", parents=[run_parent()],
                        help="start the world and every robot as processes on loopback, write the outputs",
                        description="Launch a whole swarm on this machine: one world process and one process "
@@ -51,11 +60,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_swarm_args(p, default_swarm=None)
     add_feedback_arg(p)
     add_unknown_starts_arg(p)
-    p.add_argument("--map-wire", choices=("summary", "compact"), default="summary",
+    p.add_argument("--map-wire", choices=[w.value for w in MapWire], default=RobotConfig.map_wire.value,
                    help="how robots publish their maps (cslam robot --map-wire): compact sends distinct "
                         "particle positions once and deltas (~90 instead of ~830 bytes per landmark)")
     p.add_argument("--out", default="out/up", help="output directory")
-    p.add_argument("--fusion", default="mp,tmp", help="comma-separated fusion methods, 'all' or 'none'")
+    p.add_argument("--fusion", default=NODE_FUSION, help="comma-separated fusion methods, 'all' or 'none'")
     p.add_argument("--timeout", type=float, default=None, help="give up after this many seconds (none: never)")
     p.add_argument("--optimum", action="store_true",
                    help="also compute the centralised batch optimum (GTSAM) once the run is collected")
@@ -63,10 +72,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="force the progress bar on/off (default: on a terminal)")
     p.add_argument("--state-dir", default=None, help="robots' checkpoint directory (default OUT/state)")
-    p.add_argument("--checkpoint-every", type=int, default=100, help="steps between robot checkpoints")
+    p.add_argument("--checkpoint-every", type=int, default=RobotConfig.checkpoint_every,
+                   help="steps between robot checkpoints")
     p.add_argument("--respawn", type=int, default=0, metavar="N",
                    help="restart robots that die before the end, at most N times in all")
-    p.add_argument("--peer-ttl", type=float, default=10.0, help="robots' --peer-ttl [s]")
+    p.add_argument("--peer-ttl", type=float, default=PEER_TTL_S, help="robots' --peer-ttl [s]")
     p.add_argument("--secure", metavar="DIR", default=None,
                    help="run every node secured with the `cslam certs DIR` material (TLS + mTLS, "
                         "user/password, access control)")
@@ -105,8 +115,7 @@ def _argv(args, swarm: str) -> list[str]:
 
 def _check_secure(directory: str, sc) -> None:
     """UsageError unless ``directory`` holds material for every robot of ``sc``."""
-    from protocol.security import SecurityError, load_manifest
-    from swarm.cli.errors import UsageError
+    from protocol.security import SecurityError, load_manifest  # noqa: PLC0415  lazy: ~10 ms, --secure only
 
     try:
         manifest = load_manifest(directory)
@@ -120,10 +129,7 @@ def _check_secure(directory: str, sc) -> None:
 
 def _setup(args):
     """Check the flags; (scenario, methods, dataset plan or None, chaos specs)."""
-    from swarm.cli.common import dataset_plan, parse_fault, parse_methods, parse_pace, scenario, with_fault
-    from swarm.cli.errors import UsageError
-    from swarm.node import registry
-    from swarm.node.chaos import ChaosError, parse_plan
+    from swarm.node.chaos import ChaosError, parse_plan  # noqa: PLC0415  lazy: ~7 ms, `up` only
 
     parse_pace(args.pace)
     if args.respawn < 0 or args.checkpoint_every < 0 or args.peer_ttl < 0:
@@ -150,8 +156,6 @@ def _setup(args):
 
 def _faults(specs: list[str], sc) -> dict[str, str]:
     """``RID=SPEC`` flags -> {rid: spec} (UsageError on a bad flag or an unknown robot)."""
-    from swarm.cli.errors import UsageError
-
     out = {}
     for text in specs:
         rid, sep, spec = text.partition("=")
@@ -163,10 +167,9 @@ def _faults(specs: list[str], sc) -> dict[str, str]:
 
 def _start(args, sc, methods, swarm: str, out: Path, state: Path):
     """Spawn the world and the robots; (endpoints by node, children)."""
-    from protocol.security import tls_endpoint
-    from protocol.transport import free_tcp_port, loopback_endpoint
-    from swarm.node.launch import spawn
-    from swarm.cli.up_watchers import start_watchers
+    from protocol.security import tls_endpoint  # noqa: PLC0415  lazy: ~10 ms, `up` only
+    from swarm.cli.up_watchers import start_watchers  # noqa: PLC0415  lazy: as swarm.node.launch
+    from swarm.node.launch import spawn  # noqa: PLC0415  lazy: ~2 ms, `up` only
 
     common = _argv(args, swarm)
     endpoint = loopback_endpoint if args.secure is None else tls_endpoint
@@ -192,9 +195,7 @@ def _start(args, sc, methods, swarm: str, out: Path, state: Path):
 
 def run(args) -> int:
     """Start the children, follow the run, collect, write (exit codes: the module docstring)."""
-    from swarm.node import registry
-    from swarm.node.launch import stop_all
-    from swarm.report.files import OutputError, prepare_dir, write_json
+    from swarm.node.launch import stop_all  # noqa: PLC0415  lazy: ~2 ms, `up` only
 
     sc, methods, dataset, chaos = _setup(args)
     swarm = args.swarm or f"up{os.getpid()}"
@@ -234,8 +235,7 @@ def run(args) -> int:
 
 def _second_interrupt(children, swarm: str) -> None:
     """From now on SIGINT/SIGTERM SIGKILL every child and exit 130 at once."""
-    from swarm.node import registry
-    from swarm.node.launch import kill_now
+    from swarm.node.launch import kill_now  # noqa: PLC0415  lazy: ~2 ms, `up` only
 
     def now(*_):
         kill_now(children)
@@ -248,11 +248,9 @@ def _second_interrupt(children, swarm: str) -> None:
 
 
 def _follow(args, sc, methods, dataset, chaos, swarm, eps, children, out, stop) -> int:
-    from swarm.cli.progress import progress_bar
-    from swarm.cli.simulate import _optimum
-    from swarm.node.chaos import Chaos
-    from swarm.node.upresult import RunFacts, finish
-    from swarm.node.upwatch import Outcome, Watcher
+    from swarm.node.chaos import Chaos  # noqa: PLC0415  lazy: as in ``_setup``
+    from swarm.node.upresult import RunFacts, finish  # noqa: PLC0415  lazy: the collection and report, ~0.1 s
+    from swarm.node.upwatch import Outcome, Watcher  # noqa: PLC0415  lazy: ~10 ms, `up` only
 
     t0 = time.perf_counter()
     deadline = None if args.timeout is None else time.monotonic() + args.timeout

@@ -15,23 +15,38 @@ before the damage showed is removed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
 import threading
 import time
+from pathlib import Path
+
+from protocol import keys
+from protocol.zruntime import quiet_zenoh
+from swarm.cli.common import DEFAULT_SWARM, HelpFormatter
+from swarm.cli.errors import UsageError
+from swarm.cli.record import DEFAULT_WAIT_S, open_with_retry
+from swarm.cli.zenoh_args import add_zenoh_args
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register the subcommand."""
-    from swarm.cli.zenoh_args import add_zenoh_args
-
-    p = sub.add_parser("view", help="watch a running swarm (or a recording) in the Rerun viewer")
-    p.add_argument("--swarm", default="cslam", help="swarm name (key prefix; default cslam)")
+    p = sub.add_parser("view", help="watch a running swarm (or a recording) in the Rerun viewer",
+                       description="Log a running swarm (or, with --recording, a `cslam record` file) to Rerun: "
+                                   "per robot its estimated and true trajectories, landmark estimates with 2-sigma "
+                                   "ellipses, fused maps, the true landmarks, time series of landmark error, Neff, "
+                                   "fusion round time, traffic and fusion weights, and joined / lost / rejoined / "
+                                   "fault injected events. Into a spawned Rerun viewer (needs a screen), a web "
+                                   "viewer (--web) or a file (--save). Live it connects like `cslam status` and "
+                                   "stops when the world leaves.",
+                       formatter_class=HelpFormatter)
+    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name (key prefix)")
     sink = p.add_mutually_exclusive_group()
     sink.add_argument("--save", metavar="FILE.rrd", default=None, help="write a Rerun file instead of showing")
     sink.add_argument("--web", action="store_true", help="serve the Rerun web viewer from this process")
-    p.add_argument("--web-port", type=int, default=0, help="--web: HTTP port (default: a free one)")
+    p.add_argument("--web-port", type=int, default=0, help="--web: HTTP port (default: 0, a free one)")
     p.add_argument("--recording", metavar="FILE.mcap", default=None, help="log this recording instead of a live swarm")
     p.add_argument("--particles", action="store_true",
                    help="also log every particle's landmark positions (robots/R/landmarks/particles; large)")
@@ -40,7 +55,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "(cslam up --view passes its own; a recording's are read from it)")
     p.add_argument("--timeout", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--stay", action="store_true", help="keep going after the world leaves")
-    p.add_argument("--wait", type=float, default=20.0, help="seconds to keep trying to open the session (default 20)")
+    p.add_argument("--wait", type=float, default=DEFAULT_WAIT_S, help="seconds to keep trying to open the session")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -48,7 +63,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def _stream(args):
     """The Rerun recording stream with its sink (file, web viewer, or a spawned viewer)."""
-    import rerun as rr
+    import rerun as rr  # noqa: PLC0415  lazy: rerun ~0.8 s, `view` only
 
     rec = rr.RecordingStream("cslam", recording_id=f"{args.swarm}")
     if args.save is not None:
@@ -74,11 +89,6 @@ def _close(rec, args) -> str | None:
 
 
 def _checked(args) -> None:
-    from pathlib import Path
-
-    from protocol import keys
-    from swarm.cli.errors import UsageError
-
     try:
         keys.check_name(args.swarm, "swarm")
     except keys.BadName as exc:
@@ -91,7 +101,7 @@ def _checked(args) -> None:
     if args.recording is not None and not Path(args.recording).is_file():
         raise UsageError(f"no recording {args.recording}")
     if args.recording is not None:
-        from swarm.node.mcap_read import RecordingReadError, check
+        from swarm.node.mcap_read import RecordingReadError, check  # noqa: PLC0415  lazy: the MCAP reader, ~25 ms
 
         try:
             check(args.recording)
@@ -103,8 +113,8 @@ def _checked(args) -> None:
 
 def run(args) -> int:
     """Log the swarm (or recording) to Rerun; 0 if anything was logged, 1 if nothing was."""
-    from swarm.node.mcap_read import RecordingReadError
-    from swarm.node.viewer_log import SwarmView, feed_recording
+    from swarm.node.mcap_read import RecordingReadError  # noqa: PLC0415  lazy: as in ``_checked``
+    from swarm.node.viewer_log import SwarmView, feed_recording  # noqa: PLC0415  lazy: the viewer, ~20 ms, `view` only
 
     _checked(args)
     stop = threading.Event()
@@ -121,8 +131,6 @@ def run(args) -> int:
         lost = _close(rec, args)
     if damaged is not None:
         _drop_partial(args)
-        from swarm.cli.errors import UsageError
-
         raise UsageError(str(damaged))
     if lost:
         print(f"cslam view: the Rerun viewer went away ({lost}); without a screen use --save FILE.rrd or --web",
@@ -138,18 +146,12 @@ def run(args) -> int:
 
 def _drop_partial(args) -> None:
     """Remove the ``--save`` file of a recording that turned out damaged (it holds only a part)."""
-    from pathlib import Path
-
     if args.save is not None:
         Path(args.save).unlink(missing_ok=True)
 
 
 def _live(args, view, stop: threading.Event) -> int:
-    import contextlib
-
-    from protocol.zruntime import quiet_zenoh
-    from swarm.cli.record import open_with_retry
-    from swarm.node.viewer import LiveViewer, ViewConfig
+    from swarm.node.viewer import LiveViewer, ViewConfig  # noqa: PLC0415  lazy: as ``SwarmView`` in ``run``
 
     quiet_zenoh()
     with contextlib.ExitStack() as stack:

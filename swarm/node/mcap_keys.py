@@ -9,6 +9,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+import msgpack
+
 PROFILE = "cslam"  # the MCAP header profile of every cslam recording
 RUN_METADATA = "cslam.run"
 
@@ -50,8 +52,6 @@ _ROBOT_KEYED = {Kind.FRAMES, Kind.ARCHIVE, Kind.MAP, Kind.FUSED, Kind.STEP_DONE,
 def payload_kind(payload: bytes) -> str | None:
     """The ``kind`` literal of an encoded message (``protocol.codec``: a msgpack map whose first
     entries are ``v`` and ``kind``), read without decoding the rest; None if it has none."""
-    import msgpack
-
     try:
         up = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
         up.feed(payload)

@@ -15,6 +15,7 @@ read); a corrupt chunk inside the file shows only when a reader gets to it.
 """
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -34,10 +35,8 @@ class RecordingReadError(ValueError):
 
 def _read_errors() -> tuple[type[BaseException], ...]:
     """What reading a damaged file raises: the mcap library's errors and what its parsing lets through."""
-    import struct
-
-    import zstandard
-    from mcap.exceptions import McapError
+    import zstandard  # noqa: PLC0415  lazy: with the mcap library (see ``_reader``)
+    from mcap.exceptions import McapError  # noqa: PLC0415  lazy: as ``_reader``
 
     return (McapError, struct.error, zstandard.ZstdError, EOFError, ValueError, LookupError, MemoryError, OSError)
 
@@ -73,7 +72,7 @@ def damage(path: str | Path, exc: BaseException) -> RecordingReadError:
 
 
 def _reader(fh):
-    from mcap.reader import make_reader
+    from mcap.reader import make_reader  # noqa: PLC0415  lazy: the mcap library ~20 ms, only to read a recording
 
     return make_reader(fh, validate_crcs=True)
 

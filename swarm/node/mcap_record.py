@@ -32,6 +32,7 @@ from typing import Any, BinaryIO
 from swarm.node.mcap_keys import (MODEL_OF, PROFILE, RUN_METADATA, Entry, KeyInfo, Kind, Origin, classify,
                                   payload_kind, rename_swarm)
 from swarm.node.mcap_read import RecordingReadError, check, read_entries, read_metadata, span_s
+from swarm.node.mcap_schemas import channel_schema
 
 __all__ = ["PROFILE", "RUN_METADATA", "RAW_ENCODING", "CHUNK_BYTES", "MODEL_OF", "Kind", "Origin", "KeyInfo",
            "Entry", "classify", "payload_kind", "rename_swarm", "RecordingWriter", "RecordingReadError", "check",
@@ -49,7 +50,7 @@ class RecordingWriter:
     """
 
     def __init__(self, path: str | Path, chunk_bytes: int = CHUNK_BYTES) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType, Writer  # noqa: PLC0415  lazy: the mcap library ~15 ms, to write only
 
         self.path = Path(path)
         self._fh: BinaryIO = open(self.path, "wb")
@@ -73,8 +74,6 @@ class RecordingWriter:
         model = model or MODEL_OF.get(info.kind)
         cid = self._channels.get((topic, origin, publisher, model))
         if cid is None:
-            from swarm.node.mcap_schemas import channel_schema
-
             sid = self.schema(*channel_schema(model, origin is Origin.LIVELINESS))
             meta = {"kind": info.kind.value, "origin": origin.value, "publisher": publisher,
                     "swarm": info.swarm, "robot": info.robot or ""}

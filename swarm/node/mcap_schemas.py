@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import json
 
+from pydantic.json_schema import GenerateJsonSchema
+
+from protocol.base import array_specs
+from protocol.codec import MESSAGE_TYPES
+
 
 def _array_schema(spec) -> dict:
     dims = ", ".join(str(d) for d in spec.dims)
@@ -25,10 +30,6 @@ def _array_schema(spec) -> dict:
 
 def model_schema(model_kind: str) -> bytes:
     """JSON schema (bytes) of the msgpack map of wire model ``model_kind`` (e.g. ``map_summary``)."""
-    from pydantic.json_schema import GenerateJsonSchema
-
-    from protocol.base import array_specs
-    from protocol.codec import MESSAGE_TYPES
 
     class _Gen(GenerateJsonSchema):
         def is_instance_schema(self, schema):  # numpy fields: replaced below
@@ -52,8 +53,6 @@ def channel_schema(model: str | None, liveliness: bool = False) -> tuple[str, by
     literal such as ``map_summary``; None: no known kind), or of a liveliness channel."""
     if liveliness:
         return "cslam.Liveliness", json.dumps(_LIVELINESS_SCHEMA).encode()
-    from protocol.codec import MESSAGE_TYPES
-
     if model not in MESSAGE_TYPES:  # None, or a payload naming no kind we know
         return "cslam.Other", json.dumps(_OTHER_SCHEMA).encode()
 

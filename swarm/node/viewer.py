@@ -8,16 +8,23 @@ every ``truth_poll_s``, the world's GroundTruth (true landmarks, true poses), ev
 the world's TruthLog (whole true trajectories). Callbacks only enqueue (key, payload,
 receive time); this thread decodes and logs (``swarm.node.viewer_log``). It stops when
 ``stop`` is set or after ``timeout_s`` (asking a last truth log then), or
-(``exit_with_world``) once the world's token went and a last truth log was asked.
+(``exit_with_world``) once the world's token went and a last truth log was asked. The
+subscribers live in one ``contextlib.ExitStack``, undeclared in reverse order on the way out.
 """
 from __future__ import annotations
 
+import contextlib
 import queue
 import sys
 import threading
 import time
 from dataclasses import dataclass
 
+import zenoh
+
+from protocol import keys
+from protocol.events import chaos
+from protocol.results import truth_log
 from swarm.node.viewer_log import SwarmView
 
 
@@ -45,23 +52,16 @@ class LiveViewer:
         self.asked_last_log = False
         self.in_flight: set[str] = set()
 
-    def _declare(self) -> list:
-        import zenoh
-
-        from protocol import keys
-        from protocol.events import chaos
-
+    def _declare(self, declared: contextlib.ExitStack) -> None:
+        """The maps, fused maps, chaos events and liveliness tokens, each subscriber undeclared by ``declared``."""
         sw, q = self.cfg.swarm, self.q
-        subs = [self.session.declare_subscriber(k, lambda s: q.put(
-            ("msg", str(s.key_expr), s.payload.to_bytes(), time.time_ns())))
-            for k in (keys.map_all(sw), keys.fused_all(sw), chaos(sw))]
-        subs.append(self.session.liveliness().declare_subscriber(f"cslam/{sw}/alive/**", lambda s: q.put(
-            ("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True))
-        return subs
+        for k in (keys.map_all(sw), keys.fused_all(sw), chaos(sw)):
+            declared.callback(self.session.declare_subscriber(k, lambda s: q.put(
+                ("msg", str(s.key_expr), s.payload.to_bytes(), time.time_ns()))).undeclare)
+        declared.callback(self.session.liveliness().declare_subscriber(f"cslam/{sw}/alive/**", lambda s: q.put(
+            ("alive", str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True).undeclare)
 
     def _ask(self, tag: str, key: str) -> None:
-        import zenoh
-
         def on_reply(r) -> None:
             if r.ok is not None:
                 self.q.put(("msg", str(r.ok.key_expr), r.ok.payload.to_bytes(), time.time_ns()))
@@ -73,10 +73,10 @@ class LiveViewer:
     def run(self) -> int:
         """Log until the end; returns the number of messages logged."""
         t0 = time.monotonic()
-        decl = self._declare()
-        print(f"cslam view: watching swarm {self.cfg.swarm}", file=sys.stderr, flush=True)
         n = 0
-        try:
+        with contextlib.ExitStack() as declared:
+            self._declare(declared)
+            print(f"cslam view: watching swarm {self.cfg.swarm}", file=sys.stderr, flush=True)
             while not self.stop.is_set() and not self._over(time.monotonic() - t0):
                 try:
                     n += self._handle(*self.q.get(timeout=0.05))
@@ -85,15 +85,10 @@ class LiveViewer:
                 self._tick(time.monotonic())
             if not self.asked_last_log:
                 n += self._last_truth_log()
-        finally:
-            for d in reversed(decl):
-                d.undeclare()
         return n
 
     def _last_truth_log(self, wait_s: float = 2.0) -> int:
         """Stopped early (Ctrl-C, SIGTERM, timeout): one last truth log, so the true trajectories are whole."""
-        from protocol.results import truth_log
-
         self.in_flight.discard("truthlog")
         self._ask("truthlog", truth_log(self.cfg.swarm))
         n, deadline = 0, time.monotonic() + wait_s
@@ -110,9 +105,6 @@ class LiveViewer:
         return self.cfg.exit_with_world and self.asked_last_log and "truthlog" not in self.in_flight
 
     def _tick(self, now: float) -> None:
-        from protocol import keys
-        from protocol.results import truth_log
-
         sw = self.cfg.swarm
         for tag, key, period in (("truth", keys.truth(sw), self.cfg.truth_poll_s),
                                  ("status", keys.status_all(sw), self.cfg.status_poll_s),
@@ -125,8 +117,6 @@ class LiveViewer:
             self._ask("truthlog", truth_log(sw))
 
     def _handle(self, tag: str, key, payload, wall_ns: int) -> int:
-        from protocol import keys
-
         if tag == "end":
             self.in_flight.discard(key)
             return 0

@@ -28,9 +28,13 @@ Timelines: ``step`` (the message's world step) and ``wall`` (receive time, UNIX 
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
-from swarm.node.mcap_record import Kind, classify
+from protocol.codec import decode
+from protocol.errors import ProtocolError
+from swarm.node.mcap_record import Kind, Origin, classify, read_entries, read_metadata
 from swarm.node.mcap_views import landmark_means
 from swarm.node.viewer_derive import (PALETTE, ByteRates, Membership, Presence, ellipses, fault_texts,
                                       fusion_weights)
@@ -50,7 +54,7 @@ class SwarmView:
         self.true_complete: set[str] = set()  # robots whose whole true trajectory a truth log gave
         self.colors: dict[str, tuple[int, int, int]] = {}
         self.counts: dict[str, int] = {}  # messages logged per kind
-        from protocol.delta import MapDecoder
+        from protocol.delta import MapDecoder  # noqa: PLC0415  lazy: ~4 ms, not at cslam start-up
 
         self.maps = MapDecoder()  # robots' full MapUpdates, the bases of their deltas (--map-wire compact)
 
@@ -64,9 +68,6 @@ class SwarmView:
 
     def feed(self, key: str, payload: bytes, wall_ns: int) -> str | None:
         """Decode and log one message received on ``key``; returns its kind literal (None if skipped)."""
-        from protocol.codec import decode
-        from protocol.errors import ProtocolError
-
         if classify(key).kind in (Kind.OTHER, Kind.ALIVE):
             return None
         try:
@@ -83,7 +84,7 @@ class SwarmView:
 
     def event(self, text: str, wall_ns: int, level: str = "INFO") -> None:
         """A text log entry on ``events``."""
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun ~0.8 s, `cslam view` only
 
         self._time(None, wall_ns)
         self.rec.log("events", rr.TextLog(text, level=level))
@@ -98,7 +99,7 @@ class SwarmView:
     def faults(self, specs: list[str], wall_ns: int) -> None:
         """A "fault injected" event (step 0: from the start; ``wall_ns`` [ns since the UNIX epoch])
         for each ``--fault RID=SPEC`` of the run."""
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         for text in fault_texts(specs):
             self._time(0, wall_ns)
@@ -107,7 +108,7 @@ class SwarmView:
     # ---------------------------------------------------------------- per message kind
 
     def _on_map_summary(self, msg, wall_ns: int) -> None:
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         r, color = msg.robot, self._color(msg.robot)
         self._time(msg.step, wall_ns)
@@ -128,8 +129,6 @@ class SwarmView:
 
     def _on_map_update(self, msg, wall_ns: int) -> None:
         """A compact map (full or delta): shown as the MapSummary it stands for, once its base is held."""
-        from protocol.errors import ProtocolError
-
         try:
             summary = self.maps.take(msg)
         except ProtocolError as exc:
@@ -139,7 +138,7 @@ class SwarmView:
             self._on_map_summary(summary, wall_ns)
 
     def _on_fused_map(self, msg, wall_ns: int) -> None:
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         self._time(msg.step, wall_ns)
         self.rec.log(f"robots/{msg.robot}/fused/{msg.method}",
@@ -151,13 +150,13 @@ class SwarmView:
 
     def _on_chaos_event(self, msg, wall_ns: int) -> None:
         """``cslam up --chaos`` fired an action (``protocol.events.ChaosEvent``)."""
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         self._time(msg.fired_step, wall_ns)
         self.rec.log("events", rr.TextLog(f"fault injected: {msg.text()}", level="WARN"))
 
     def _on_truth_log(self, msg, wall_ns: int) -> None:
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         self._time(msg.step, wall_ns)
         self._landmarks(np.asarray(msg.landmarks, np.float64))
@@ -168,7 +167,7 @@ class SwarmView:
 
     def _on_ground_truth(self, msg, wall_ns: int) -> None:
         """Truth of one step: the landmarks, and the true poses appended (until a truth log has them all)."""
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         self._time(msg.step, wall_ns)
         ids = msg.landmark_ids()
@@ -183,7 +182,7 @@ class SwarmView:
             self.rec.log(f"robots/{r}/trajectory/true", rr.LineStrips2D([pts], colors=[self._color(r)], radii=[0.03]))
 
     def _on_status(self, msg, wall_ns: int) -> None:
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         if msg.role != "robot":
             return
@@ -198,7 +197,7 @@ class SwarmView:
             self.rec.log(f"metrics/bytes_per_s/out/{msg.id}", rr.Scalars(rates[1]))
 
     def _landmarks(self, truth: np.ndarray) -> None:
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
         if self.truth is not None and self.truth.shape == truth.shape and np.array_equal(self.truth, truth):
             return
@@ -209,9 +208,9 @@ class SwarmView:
 
     def _error(self, method: str, robot: str, ids, xy) -> None:
         """Mean landmark error [m] of a map (ids (L,), xy (L, 2)) once the truth is known."""
-        import rerun as rr
+        import rerun as rr  # noqa: PLC0415  lazy: rerun
 
-        from swarm.core.metrics import map_errors
+        from swarm.core.metrics import map_errors  # noqa: PLC0415  lazy: ~2 ms, once the truth is known
 
         if self.truth is None:
             return
@@ -228,10 +227,6 @@ def feed_recording(view: SwarmView, path, faults: tuple[str, ...] | list[str] = 
     "fault injected" events of its ``cslam.run`` faults and of ``faults`` (more ``RID=SPEC``);
     returns the count of entries. ``swarm.node.mcap_read.RecordingReadError`` if the file is
     damaged (possibly part way)."""
-    import json
-
-    from swarm.node.mcap_record import Origin, read_entries, read_metadata
-
     recorded = [f for f in read_metadata(path).get("faults", "").split(";") if f]
     faults = recorded + [f for f in faults if f not in recorded]
     n = 0
