@@ -115,6 +115,11 @@ class DatasetPlan:
     robot: dict[str, RobotPlan]
     counts: dict
 
+    def with_known_starts(self, known: bool) -> DatasetPlan:
+        """This plan with its robots' filters started at the ground truth (True) or at the origins
+        of their own frames (False: ``--unknown-starts``); the truth keeps the ground-truth starts."""
+        return dataclasses.replace(self, scenario=dataclasses.replace(self.scenario, known_starts=known))
+
     def result_scenario(self) -> Scenario:
         """The scenario as a run reports it (steps = the last round's tick)."""
         return dataclasses.replace(self.scenario, steps=self.rounds[-1] if self.rounds else 0)

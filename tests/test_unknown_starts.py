@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +25,7 @@ from swarm.run.setup import scenario_core
 from swarm.run.simulate import simulate
 
 SEED = 3
+SLICE = Path(__file__).parent / "data" / "mrclam_slice"
 CLI = [sys.executable, "-m", "swarm.cli.main"]
 
 
@@ -137,9 +139,29 @@ def test_cli_simulate_unknown_starts(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["known_starts"] is False and m["alignment"]["r1->r2"]["accepted_step"] is None
     assert m["wrong_alignments"] == 0 and "mp" in m["shape_rmse_m"]
-    bad = subprocess.run(CLI + ["simulate", "--dataset", f"mrclam:{tmp_path}", "--unknown-starts", "--out",
-                                str(tmp_path / "d")], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--unknown-starts" in bad.stderr
+
+
+def test_dataset_unknown_starts_start_each_filter_at_its_own_origin(tmp_path):
+    """MRCLAM with --unknown-starts: each core starts at (0, 0, 0) instead of the ground truth (ids =
+    barcodes align the pairs); the run reports its alignment block (the test slice is too short for a
+    pair to share the 8 landmarks a transform needs, so none is accepted here: docs/alignment.md has
+    the whole run)."""
+    from sim.dataset_plan import plan
+    from swarm.run.setup import dataset_core
+
+    p = plan(SLICE)
+    known, unknown = dataset_core(p, 1, 1), dataset_core(p.with_known_starts(False), 1, 1)
+    assert np.array_equal(known.start, p.scenario.robots[1].start) and np.abs(known.start).max() > 0.1
+    assert np.array_equal(unknown.start, np.zeros(3)) and unknown.known_starts is False and known.known_starts
+    out = tmp_path / "d"
+    proc = subprocess.run(CLI + ["simulate", "--dataset", f"mrclam:{SLICE}", "--unknown-starts", "--out", str(out),
+                                 "--no-plots", "--no-progress", "--fusion", "mp"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    ids = p.scenario.robot_ids()
+    assert m["known_starts"] is False and set(m["alignment"]) == {f"{a}->{b}" for a in ids for b in ids if a != b}
+    assert m["wrong_alignments"] == 0 and np.isfinite(m["methods"]["fastslam2"]["landmark_rmse_m"])
 
 
 def test_cli_experiment_unknown_starts_records_alignment(tmp_path):

@@ -170,15 +170,16 @@ def fuse_every_s(fuse_every: int | None) -> float:
 
 
 def dataset_plan(args):
-    """The ``sim.dataset_plan.DatasetPlan`` of ``--dataset`` / ``--duration`` / ``--robots`` / ``--fuse-every``."""
+    """The ``sim.dataset_plan.DatasetPlan`` of ``--dataset`` / ``--duration`` / ``--robots`` / ``--fuse-every``;
+    with ``--unknown-starts`` the filters start at the origins of their own frames (the ground-truth
+    starts stay the truth's)."""
     from sim.dataset_plan import plan  # noqa: PLC0415  lazy: ~10 ms (+ sim.replay), --dataset only
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError("--duration must be > 0 seconds")
-    if getattr(args, "unknown_starts", False):
-        raise UsageError("--unknown-starts applies to scenarios only (datasets start at their ground truth)")
     robots = robot_list(args.robots, args.dataset)
-    return plan(parse_dataset(args.dataset), args.duration, fuse_every_s(args.fuse_every), robots)
+    p = plan(parse_dataset(args.dataset), args.duration, fuse_every_s(args.fuse_every), robots)
+    return p.with_known_starts(False) if getattr(args, "unknown_starts", False) else p
 
 
 def scenario(args):

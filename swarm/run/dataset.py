@@ -45,6 +45,8 @@ def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParam
     res = dataset_result(p, build_run_result(sc, seed, records, truth, sc.landmarks, list(methods)))
     res.extra["feedback"] = Feedback(feedback).value
     res.extra["peer_trust"] = "on" if trust else "off"
+    if not sc.known_starts:
+        res.alignment = {rid: c.alignment.report() for rid, c in cores.items() if c.alignment is not None}
     return res
 
 

@@ -51,11 +51,13 @@ def dataset_core(p: DatasetPlan, index: int, seed: int, methods: Sequence[str] =
                  fusion: FusionParams = FusionParams(), peer_ttl_s: float = PEER_TTL_S,
                  feedback: Feedback = Feedback.OFF, trust: bool = True) -> CoreConfig:
     """Robot ``index`` of a dataset plan: its planned rounds, the unicycle model, the dataset's noise
-    (``trust`` as ``scenario_core``)."""
+    (``trust`` as ``scenario_core``); with ``p.scenario.known_starts`` False the filter starts at
+    (0, 0, 0) instead of the ground-truth start and peers are aligned by the barcodes' ids."""
     sc = p.scenario
     spec = sc.robots[index]
     rp = p.robot[spec.id]
     schedule = RoundSchedule.planned(rp.frames, rp.rounds_after, rp.last_round)
-    return CoreConfig(spec.id, index, spec.start, sc.params, seed, schedule, check_methods(methods), fusion,
+    start = spec.start if sc.known_starts else np.zeros(3)
+    return CoreConfig(spec.id, index, start, sc.params, seed, schedule, check_methods(methods), fusion,
                       Association.ID, sc.faults, Motion.UNICYCLE, len(sc.landmarks), len(sc.robots), peer_ttl_s,
-                      Feedback(feedback), TrustParams() if trust else None)
+                      Feedback(feedback), TrustParams() if trust else None, sc.known_starts)
