@@ -10,7 +10,7 @@ deg, sharing fewer than half of its pairs with F1; n2 inliers, cost c2) satisfy 
 (``AcceptParams``, defaults in brackets):
 
 1. enough inliers: n1 >= ``min_inliers`` (8);
-2. few conflicts: k1 <= ``conflict_fraction`` (0.5) x n1, k1 the near misses of
+2. few conflicts: k1 <= ``conflict_fraction`` (0.3) x n1, k1 the near misses of
    ``swarm.core.align.count_conflicts`` (unmatched landmarks of both maps within
    ``coverage_m`` = 8 m of each other: both robots mapped the place and disagree);
 3. residual: chi2 = sum of the n fitted pairs' squared Mahalanobis residuals under the
@@ -56,7 +56,7 @@ class AcceptParams:
     """The acceptance test's thresholds (module doc; measured figures in docs/alignment.md)."""
 
     min_inliers: int = 8
-    conflict_fraction: float = 0.5
+    conflict_fraction: float = 0.3  # 0.5 let a turned square fit through (3 conflicts, 8 inliers): docs/alignment.md
     residual_p: float = 0.999
     count_margin: int = 1
     log_ratio: float = 3.0
