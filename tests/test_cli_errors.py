@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 NO_REGISTRY = str(Path(tempfile.gettempdir()) / "cslam-test-no-registry")  # read, never written
 SLICE = ROOT / "tests" / "data" / "mrclam_slice"
 SHORT = ["--dataset", f"mrclam:{SLICE}", "--duration", "0.3"]  # the slice's odometry starts at 0.507 s
+NO_ROUND = ["--dataset", f"mrclam:{SLICE}", "--duration", "1"]  # odometry, but no 2 s fusion round yet
 
 
 def _env() -> dict:
@@ -57,6 +58,8 @@ CASES = [
     (["up", *SHORT, "--out", "{out}"], "fewer than two odometry samples"),
     (["world", *SHORT], "fewer than two odometry samples"),
     (["robot", "--id", "r1", *SHORT], "fewer than two odometry samples"),
+    (["simulate", *NO_ROUND, "--out", "{out}"], "before its first fusion round"),
+    (["up", *NO_ROUND, "--out", "{out}"], "before its first fusion round"),
     (["world", "--connect", "bogus"], "bad --connect endpoint 'bogus'"),
     (["robot", "--id", "r1", "--connect", "bogus"], "bad --connect endpoint 'bogus'"),
     (["status", "--connect", "bogus"], "bad --connect endpoint 'bogus'"),

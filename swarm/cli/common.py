@@ -178,7 +178,11 @@ def dataset_plan(args):
     if args.duration is not None and not args.duration > 0:
         raise UsageError("--duration must be > 0 seconds")
     robots = robot_list(args.robots, args.dataset)
-    p = plan(parse_dataset(args.dataset), args.duration, fuse_every_s(args.fuse_every), robots)
+    every = fuse_every_s(args.fuse_every)
+    p = plan(parse_dataset(args.dataset), args.duration, every, robots)
+    if not p.rounds:
+        raise UsageError(f"the dataset window (--duration {args.duration:g} s) ends before its first fusion round "
+                         f"(every {every:g} s): nothing to run; give a longer --duration")
     return p.with_known_starts(False) if getattr(args, "unknown_starts", False) else p
 
 
