@@ -54,13 +54,13 @@ def run(args) -> int:
             res = simulate(sc, args.seed, methods, association=args.association, progress=update,
                            feedback=args.feedback, trust=args.trust == "on")
     wall = time.perf_counter() - t0
-    metrics = build_metrics(res, wall, _optimum(args, sc, p))
+    metrics = build_metrics(res, wall, optimum_blocks(args, sc, p))
     written = write_outputs(res, metrics, out, plots=not args.no_plots)
     print_summary(metrics, out, written)
     return 0
 
 
-def _optimum(args, sc, p) -> dict | None:
+def optimum_blocks(args, sc, p) -> dict | None:
     """The optimum blocks when ``--optimum`` asks for them (``p``: the dataset plan or None)."""
     from swarm.report.summary import dataset_optimum, scenario_optimum  # noqa: PLC0415  lazy: as ``run``
 

@@ -41,7 +41,7 @@ from swarm.cli.common import (NODE_FUSION, HelpFormatter, add_feedback_arg, add_
                               dataset_plan, parse_fault, parse_methods, parse_pace, run_parent, scenario, with_fault)
 from swarm.cli.errors import UsageError
 from swarm.cli.progress import progress_bar
-from swarm.cli.simulate import _optimum
+from swarm.cli.simulate import optimum_blocks
 from swarm.core.peers import PEER_TTL_S
 from swarm.node import registry
 from swarm.node.config import MapWire, RobotConfig
@@ -265,7 +265,7 @@ def _follow(args, sc, methods, dataset, chaos, swarm, eps, children, out, stop) 
             outcome = Outcome.INTERRUPTED
             _second_interrupt(children, swarm)
             watch.say("interrupted: collecting what the nodes have, then stopping them (Ctrl-C again: kill now)")
-        facts = RunFacts(args.seed, methods, out, not args.no_plots, dataset, lambda: _optimum(args, sc, dataset),
+        facts = RunFacts(args.seed, methods, out, not args.no_plots, dataset, lambda: optimum_blocks(args, sc, dataset),
                      args.feedback, args.trust)
         return finish(watch, outcome, facts, lambda: time.perf_counter() - t0,
                       lambda: stop(1.2 if outcome is Outcome.INTERRUPTED else 5.0))
