@@ -208,13 +208,22 @@ def tokens(sw: HZ.Swarm, c: HZ.Client, rogue: Rogue, hold_s: float = 5.0) -> dic
         time.sleep(0.2)
     doc, wall, rc = H.cold_status(sw.world_ep, sw.swarm, timeout=3.0)
     token.undeclare()
-    time.sleep(2.0)
-    after = robots_status(c)
+    t0, left = time.monotonic(), None
+
+    def r9_gone() -> bool:  # no robot remembers r9 (lost, map age)
+        nonlocal left
+        left = sorted(r for r, st in robots_status(c).items()
+                      if "r9" in str(st.extra.get("lost", "")) + str(st.peer_map_age_s))
+        return not left
+    try:
+        H.poll(r9_gone, 10, "r9 forgotten", 0.2, sw.check_alive)
+        gone_s = round(time.monotonic() - t0, 2)
+    except TimeoutError:
+        gone_s = None  # still remembered after 10 s: `r9_left_after_withdrawal` names who
     return {"peers_alive_listing_r9": listed, "status_rc": rc, "status_s": round(wall, 2),
             "status_unverified": None if doc is None else doc.get("unverified"),
             "status_complete": None if doc is None else doc.get("complete"),
-            "r9_left_after_withdrawal": sorted(r for r, st in after.items()
-                                               if "r9" in str(st.extra.get("lost", "")) + str(st.peer_map_age_s))}
+            "r9_forgotten_after_s": gone_s, "r9_left_after_withdrawal": left}
 
 
 def run(args: argparse.Namespace, tmp: Path) -> dict:

@@ -29,7 +29,7 @@ from protocol.codec import DEFAULT_LIMITS, Limits
 from protocol.compact import Compact, compact, expand, select
 from protocol.errors import SHAPE, TOO_LARGE, ProtocolError
 from protocol.mapupdate import MapUpdate
-from protocol.messages import MapSummary
+from protocol.messages import MapFrame, MapSummary
 from swarm.core.fusion.types import RobotMap
 
 FULL_EVERY = 4  # summaries between full updates, at most (bench/wire_size.py: 4, 8, 16 cost the same)
@@ -72,7 +72,7 @@ class MapEncoder:
     """
 
     def __init__(self, robot: str, epoch: int, full_every: int = FULL_EVERY, quantise: bool = False,
-                 frame: str = "shared") -> None:
+                 frame: MapFrame = "shared") -> None:
         if full_every < 1:
             raise ValueError("full_every must be >= 1")
         self.robot, self.epoch, self.full_every, self.quantise = robot, epoch, full_every, quantise

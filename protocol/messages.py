@@ -29,6 +29,11 @@ Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
 #: a map's frame: "shared" the swarm's common start frame (known starts), "local" the robot's own
 #: start frame (``--unknown-starts``: its filter started at the origin; docs/alignment.md)
 MapFrame = Literal["shared", "local"]
+
+
+def map_frame(known_starts: bool) -> MapFrame:
+    """The ``MapFrame`` of a robot's maps: "shared" with known starts, else "local"."""
+    return "shared" if known_starts else "local"
 Uint = Annotated[int, Field(ge=0, le=2**63 - 1)]
 NonNeg = Annotated[float, Field(ge=0.0)]
 Pair = Annotated[list[Name], Field(min_length=2, max_length=2)]

@@ -84,8 +84,8 @@ def test_evaluate_takes_the_robots_flags_from_flags_metadata_or_their_status(tmp
     import argparse
 
     from protocol.messages import Status
-    from swarm.cli.evaluate import robot_flags, status_flags
-    from swarm.node.evaluate import Recorded
+    from swarm.cli.evaluate import robot_flags
+    from swarm.node.evaluate import Recorded, load
     from tests.view_support import record
 
     def status(r: str, **extra) -> tuple:
@@ -93,7 +93,7 @@ def test_evaluate_takes_the_robots_flags_from_flags_metadata_or_their_status(tmp
 
     mcap = tmp_path / "s.mcap"
     record(mcap, [status("r1", feedback="ci", peer_trust="off"), status("r2", feedback="ci", peer_trust="on")])
-    said = status_flags(mcap)
+    said = load(mcap).status_flags()
     assert said == {"feedback": "ci"}  # the robots disagree on peer_trust
     none = argparse.Namespace(feedback=None, trust=None)
     assert robot_flags(none, Recorded(), said) == {"feedback": "ci"}

@@ -15,8 +15,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from protocol.codec import decode
-from protocol.errors import ProtocolError
 from swarm.cli.common import (ROBOTS_METAVAR, SCENARIO_HELP, HelpFormatter, dataset_plan, parse_fault, scenario,
                               with_fault)
 from swarm.cli.errors import UsageError
@@ -117,24 +115,6 @@ def robot_flags(args, rec, statuses: dict[str, str]) -> dict[str, str]:
     return out
 
 
-def status_flags(path) -> dict[str, str]:
-    """``feedback`` / ``peer_trust`` as every recorded robot Status ``extra`` says them (a key the
-    robots do not publish, or disagree on, is left out)."""
-    from swarm.node.mcap_record import Kind, Origin, read_entries  # noqa: PLC0415  lazy: the MCAP layout, ~10 ms
-
-    seen: dict[str, set[str]] = {}
-    for e in read_entries(path, {Origin.REPLY}, {Kind.STATUS}, log_time_order=False):
-        try:
-            msg = decode(e.payload)
-        except ProtocolError:
-            continue
-        if msg.kind == "status" and msg.role == "robot":
-            for field in ("feedback", "peer_trust"):
-                if isinstance(msg.extra.get(field), str):
-                    seen.setdefault(field, set()).add(msg.extra[field])
-    return {field: values.pop() for field, values in seen.items() if len(values) == 1}
-
-
 def _scenario(ns):
     """(scenario, dataset plan or None) of the run flags, faults applied."""
     plan = dataset_plan(ns) if ns.dataset is not None else None
@@ -159,13 +139,12 @@ def run(args) -> int:
     try:
         check(args.recording)
         rec = load(args.recording)
-        statuses = status_flags(args.recording)
     except RecordingReadError as exc:  # missing, not MCAP, cut short, corrupt: the text names the file
         raise UsageError(str(exc)) from None
     except (OSError, ValueError, KeyError) as exc:  # not one of ours
         raise UsageError(f"cannot read recording {args.recording}: {exc}") from None
     ns = run_namespace(args, rec)
-    flags = robot_flags(args, rec, statuses)
+    flags = robot_flags(args, rec, rec.status_flags())
     sc, plan = _scenario(ns)
     try:
         sc = fit_scenario(sc, rec, _placeholder_fault, fit_steps=plan is None)

@@ -37,6 +37,12 @@ class Recorded:
     world: object | None = None
     meta: dict[str, str] = field(default_factory=dict)
     wall_s: float = 0.0
+    flags_seen: dict[str, set[str]] = field(default_factory=dict)  # feedback / peer_trust -> robots' values
+
+    def status_flags(self) -> dict[str, str]:
+        """``feedback`` / ``peer_trust`` as every recorded robot Status ``extra`` says them (a key the
+        robots do not publish, or disagree on, is left out)."""
+        return {name: next(iter(values)) for name, values in self.flags_seen.items() if len(values) == 1}
 
     def methods(self) -> list[str]:
         """The fusion methods of the run (every honest robot reports the same list; faulty ones none)."""
@@ -53,7 +59,8 @@ def _newer(old, new) -> bool:
 
 
 def load(path: str | Path) -> Recorded:
-    """Read the result, truth-log and world-status replies and the metadata of a recording."""
+    """Read the result, truth-log and status replies (the world's last; the robots' flags) and the
+    metadata of a recording."""
     out = Recorded(meta=read_metadata(path), wall_s=span_s(path))
     for e in read_entries(path, {Origin.REPLY}, {Kind.RESULT, Kind.TRUTH_LOG, Kind.STATUS}, log_time_order=False):
         try:
@@ -66,6 +73,10 @@ def load(path: str | Path) -> Recorded:
             out.truth = msg
         elif msg.kind == "status" and msg.role == "world" and (out.world is None or msg.step >= out.world.step):
             out.world = msg
+        elif msg.kind == "status" and msg.role == "robot":
+            for name in ("feedback", "peer_trust"):
+                if isinstance(msg.extra.get(name), str):
+                    out.flags_seen.setdefault(name, set()).add(msg.extra[name])
     return out
 
 

@@ -18,7 +18,7 @@ from protocol.delta import MapDecoder
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
 from protocol.mapupdate import MapUpdate
-from protocol.messages import CommGraph, MapSummary
+from protocol.messages import CommGraph, MapSummary, map_frame
 from swarm.core.fusion.types import RobotMap
 from swarm.core.robot import RobotCore
 from swarm.node.config import RobotConfig
@@ -38,7 +38,7 @@ class PeerInbox:
         self.maps = MapDecoder()  # the peers' full MapUpdates: the bases of their deltas
         self.graphs = CommGraphs(cfg.robot) if cfg.scenario.comm_range is not None else None
         self.members = frozenset(cfg.scenario.robot_ids()) - {cfg.robot}
-        self.frame = "shared" if cfg.core.known_starts else "local"  # the MapFrame our peers' maps must have
+        self.frame = map_frame(cfg.core.known_starts)  # the frame our peers' maps must have
         self.verified: set[str] = set()  # peers that sent at least one valid summary
         self._pending: list[MapSummary] = []
         self._gone: set[str] = set()

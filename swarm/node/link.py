@@ -21,7 +21,7 @@ from protocol.delta import MapEncoder
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
 from protocol.messages import FusedMapMessage
-from protocol.messages import GroundTruth, MapSummary, StepDone
+from protocol.messages import GroundTruth, MapSummary, StepDone, map_frame
 from protocol.results import result as result_key
 from swarm.core.fusion.types import FusedMap
 from swarm.core.robot import MapOut
@@ -42,7 +42,7 @@ class RobotLink:
         self.session, self.cfg, self.counters = session, cfg, counters
         self.map_seq = self.fused_seq = self.archive_queries = 0
         self.latest_map: bytes | None = None  # the full MapUpdate of our last summary (answers map queries)
-        self.frame = "shared" if cfg.core.known_starts else "local"  # what our summaries say (MapFrame)
+        self.frame = map_frame(cfg.core.known_starts)  # what our summaries say
         self.map_encoder = MapEncoder(cfg.robot, secrets.randbits(63), frame=self.frame)  # force_full() on (re)join
         self._truth: np.ndarray | None = None
         self._admission = Admission(cfg.swarm)
