@@ -15,6 +15,7 @@ TOO_LARGE = "too_large"
 BAD_WEIGHTS = "bad_weights"
 SPOOFED = "spoofed"
 STALE = "stale"
+DUPLICATE = "duplicate"
 IMPLAUSIBLE_SEQ = "implausible_seq"
 
 #: The fixed set of reason codes, in a stable order (use it to pre-fill counters).
@@ -27,7 +28,8 @@ REASONS: tuple[str, ...] = (
     TOO_LARGE,  # payload bytes or array sizes over the configured Limits
     BAD_WEIGHTS,  # particle/robot weights zero, negative or not normalised
     SPOOFED,  # payload sender differs from the key's robot (or key unparsable)
-    STALE,  # seq not strictly greater than the last accepted one
+    STALE,  # seq below the last accepted one
+    DUPLICATE,  # seq equal to the last accepted one: a second copy (a pull and a push of one map)
     IMPLAUSIBLE_SEQ,  # seq further ahead than the sender can have sent (protocol.guard)
 )
 

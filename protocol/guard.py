@@ -14,7 +14,9 @@ A message with seq ``s`` received at ``now`` is
 3. otherwise accepted if ``now - t >= reanchor_s`` -- nothing acceptable came for
    ``reanchor_s`` seconds, so the window *re-anchors* on this message (counted in
    ``Admission.reanchored``, not as a rejection);
-4. otherwise rejected: ``stale`` if ``s <= last``, ``implausible_seq`` if above the window.
+4. otherwise rejected: ``duplicate`` if ``s == last`` (a second copy, e.g. a map both pulled
+   and pushed; harmless, so a node counts it without a log line), ``stale`` if ``s < last``,
+   ``implausible_seq`` if above the window.
 
 Accepting a message moves the anchor to ``(s, now)``; a rejected message changes no
 state. Without ``now`` the window is ``burst`` wide and never re-anchors.
@@ -36,7 +38,7 @@ from typing import TypeVar
 from protocol import keys
 from protocol.codec import DEFAULT_LIMITS, Limits, decode
 from protocol.mapupdate import MapUpdate
-from protocol.errors import IMPLAUSIBLE_SEQ, REASONS, SPOOFED, STALE, ProtocolError
+from protocol.errors import DUPLICATE, IMPLAUSIBLE_SEQ, REASONS, SPOOFED, STALE, ProtocolError
 from protocol.messages import (CommGraph, FusedMapMessage, GroundTruth, MapSummary, Message,
                                SensorFrame, Status, StepDone)
 
@@ -119,7 +121,7 @@ class Admission:
         now : receive time [s] on the caller's clock, recorded for :meth:`age` and used by
             the seq window (module docstring) if given.
         Returns the message. Raises ProtocolError ("spoofed" if the sender in the payload
-        is not the robot of the key, "stale" / "implausible_seq" for a seq outside the
+        is not the robot of the key, "duplicate" / "stale" / "implausible_seq" for a seq outside the
         window of that robot, or any codec reason); every rejection is counted in ``rejected``.
         """
         try:
@@ -190,7 +192,9 @@ class Admission:
 
     def _seq_error(self, msg: Message, sender: str, anchor: _Anchor, quiet: float | None) -> ProtocolError:
         """The rejection of a seq outside the window: stale (not above ``last``) or implausible."""
-        if msg.seq <= anchor.seq:
+        if msg.seq == anchor.seq:
+            return ProtocolError(DUPLICATE, f"{msg.kind} seq {msg.seq} == last from {sender}")
+        if msg.seq < anchor.seq:
             return ProtocolError(STALE, f"{msg.kind} seq {msg.seq} <= last {anchor.seq} from {sender}")
         return ProtocolError(IMPLAUSIBLE_SEQ, f"{msg.kind} seq {msg.seq} > last {anchor.seq} + "
                              f"{self.window.allowance(quiet)} from {sender}")

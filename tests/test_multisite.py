@@ -22,7 +22,9 @@ Asserted:
   B, whose clients outlive router B): within LEASE + 3 s each site sees only itself
   (measured 0.2-0.3 s: a killed process's links reset at once); router B started again on
   the same endpoints: within HEAL_S of its first log line every robot lists the 3 others
-  again (measured 0.2-0.7 s), the run completes and the local maps still equal simulate's
+  again (measured 0.2-0.7 s), the run completes (site A's map pushes may stay unrouted to
+  B after the restart; the robots' lockstep wait asks for the maps, docs/zenoh-notes.md:
+  without that ask this timed out in 8 of 9 runs) and the local maps still equal simulate's
   bit for bit. The fused maps are only printed against simulate's: site A fused without B
   during the cut, and only the last round's inputs are the same (measured: equal, 0 m).
 The first test runs twice: on tcp/, and secured (``--secure``: ``cslam certs`` material with

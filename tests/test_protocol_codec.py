@@ -176,7 +176,7 @@ def test_non_bytes_ext_types_and_non_maps_are_malformed(data):
 
 
 def test_protocol_error_reasons_are_fixed():
-    assert len(set(REASONS)) == 10 and "malformed" in REASONS and "implausible_seq" in REASONS
+    assert len(set(REASONS)) == 11 and {"malformed", "implausible_seq", "duplicate"} <= set(REASONS)
     with pytest.raises(ValueError):
         ProtocolError("bogus")
     err = ProtocolError("shape", "a\nb  " + "x" * 500)

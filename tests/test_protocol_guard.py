@@ -91,11 +91,12 @@ def test_replayed_or_older_seq_is_stale(make, key_of):
     adm = Admission(SW)
     key = key_of(SW, "r1")
     adm.admit(key, encode(make("r1", 5)))
-    assert rejects(adm, key, make("r1", 5)) == "stale"
+    assert rejects(adm, key, make("r1", 5)) == "duplicate"  # the same seq again: a second copy
     assert rejects(adm, key, make("r1", 2)) == "stale"
     adm.admit(key, encode(make("r1", 5).replace(seq=6)))
     adm.admit(key_of(SW, "r2"), encode(make("r2", 0)))  # other robots have their own seq
-    assert adm.rejected["stale"] == 2 and adm.last_seq("r1", type(make("r1"))) == 6
+    assert adm.rejected["stale"] == 1 and adm.rejected["duplicate"] == 1
+    assert adm.last_seq("r1", type(make("r1"))) == 6
     adm.reset("r1")
     assert adm.last_seq("r1", type(make("r1"))) is None
     adm.admit(key, encode(make("r1", 0)))  # restarted peer may start over
@@ -112,9 +113,10 @@ def test_map_updates_and_summaries_share_one_seq_stream():
     adm, key = Admission(SW), keys.map_summary(SW, "r1")
     both = (MapSummary, MapUpdate)
     assert adm.admit(key, encode(update("r1", 4)), both).seq == 4
-    assert rejects(adm, key, summary("r1", 4), both) == "stale"  # no replay through the other form
+    assert rejects(adm, key, summary("r1", 4), both) == "duplicate"  # no second copy through the other form
+    assert rejects(adm, key, summary("r1", 3), both) == "stale"
     assert adm.admit(key, encode(summary("r1", 5)), both).seq == 5 and adm.last_seq("r1") == 5
-    assert rejects(adm, key, update("r1", 5), both) == "stale"
+    assert rejects(adm, key, update("r1", 5), both) == "duplicate"
     assert adm.last_seq("r1", MapUpdate) == 5 and adm.last_seq("r1", FusedMapMessage) is None
     assert rejects(adm, key, update("r1", 6), (MapSummary, FusedMapMessage)) == "schema"
     assert rejects(adm, keys.fused(SW, "r1"), update("r1", 6)) == "spoofed"  # maps only on map keys
@@ -150,9 +152,10 @@ def test_only_strictly_increasing_seq_admitted(seqs):
         try:
             admitted.append(adm.admit(key, encode(summary("r1", seq))).seq)
         except ProtocolError as err:
-            assert err.reason == "stale"
+            assert err.reason == ("duplicate" if admitted and seq == admitted[-1] else "stale"), (seq, admitted)
     expected = [s for i, s in enumerate(seqs) if all(s > p for p in seqs[:i])]
-    assert admitted == expected and adm.rejected["stale"] == len(seqs) - len(expected)
+    assert admitted == expected
+    assert adm.rejected["stale"] + adm.rejected["duplicate"] == len(seqs) - len(expected)
 
 
 names = st.text("abAB09_-", min_size=1, max_size=32)
@@ -171,7 +174,7 @@ def test_spoof_and_replay_properties(sender, other, which, first, second):
         assert rejects(adm, key_of(SW, other), make(sender, first)) == "spoofed"
     adm.admit(key_of(SW, sender), encode(make(sender, first)))
     if which < 3 and second <= first:
-        assert rejects(adm, key_of(SW, sender), make(sender, second)) == "stale"
+        assert rejects(adm, key_of(SW, sender), make(sender, second)) == ("duplicate" if second == first else "stale")
     elif which < 3 and second > first + adm.window.burst:  # no clock: the window is burst wide
         assert rejects(adm, key_of(SW, sender), make(sender, second)) == "implausible_seq"
     else:  # higher seq inside the window, or a message kind without seq

@@ -5,6 +5,8 @@ it first waits (bounded) until every live peer's summary of step k has arrived (
 comm range: every live peer in range at step k, from the world's CommGraph), so the
 core's inputs are the ones the in-process delivery (``swarm.run.delivery``) gives it.
 A resumed robot catching up from the archive does not wait: its peers are far ahead.
+While it waits it asks (``ask``, every ``PULL_AFTER_S``) for the maps it lacks: a push that
+Zenoh stopped routing must not cost a wait per round (docs/zenoh-notes.md).
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ from swarm.node.log import log
 from swarm.node.state import CommGraphs
 
 Publish = Callable[[int, str, FusedMap, float], None]
+PULL_AFTER_S = 2.0  # lockstep: a peer's map of the round not pushed within this [s] -> ask for it
 
 
 class FusionWorker:
@@ -29,8 +32,9 @@ class FusionWorker:
     """
 
     def __init__(self, cfg: RobotConfig, core: RobotCore, publish: Publish, stop: threading.Event,
-                 graphs: CommGraphs | None = None) -> None:
+                 graphs: CommGraphs | None = None, ask: Callable[[], None] | None = None) -> None:
         self.cfg, self.core, self.publish, self.stop, self.graphs = cfg, core, publish, stop, graphs
+        self.ask = ask  # ask the peers for their latest maps (non-blocking; replies reach the inbox)
         self.catching_up = threading.Event()  # set by the node while it replays archived frames
         self.fused_with: tuple[str, ...] = ()
         self.jobs: queue.Queue = queue.Queue()
@@ -97,9 +101,21 @@ class FusionWorker:
         if self.graphs is not None:
             near = self.graphs.wait(step, self.cfg.wait_peers_s, self.stop)
             near = set(near) if near is not None else set()
-        if not self.core.peers.wait_for(step, self.cfg.wait_peers_s, self.stop, only=near):
+        if not self._wait_or_ask(step, near):
             if self.stop.is_set():
                 return
             self.waits_timed_out += 1
             log(f"cslam robot {self.cfg.robot}",
                 f"step {step}: peer maps missing after {self.cfg.wait_peers_s:g} s, fusing what is there")
+
+    def _wait_or_ask(self, step: int, near: set[str] | None) -> bool:
+        """``peers.wait_for`` over ``wait_peers_s`` [s] in slices of PULL_AFTER_S, asking after each miss."""
+        deadline = time.monotonic() + self.cfg.wait_peers_s
+        while True:
+            left = deadline - time.monotonic()
+            if self.core.peers.wait_for(step, max(0.0, min(PULL_AFTER_S, left)), self.stop, only=near):
+                return True
+            if left <= PULL_AFTER_S or self.stop.is_set():
+                return False
+            if self.ask is not None:
+                self.ask()

@@ -15,7 +15,7 @@ import time
 
 from protocol import keys
 from protocol.delta import MapDecoder
-from protocol.errors import ProtocolError
+from protocol.errors import DUPLICATE, ProtocolError
 from protocol.guard import Admission
 from protocol.mapupdate import MapUpdate
 from protocol.messages import CommGraph, MapSummary, map_frame
@@ -42,6 +42,7 @@ class PeerInbox:
         self.verified: set[str] = set()  # peers that sent at least one valid summary
         self._pending: list[MapSummary] = []
         self._gone: set[str] = set()
+        self.duplicates = 0  # second copies of a peer's last map (pulled and pushed)
 
     def unverified(self) -> list[str]:
         """Live peers (token present) not yet heard from, sorted."""
@@ -51,7 +52,8 @@ class PeerInbox:
         """Admit a peer's MapSummary or MapUpdate and keep its map (through the comm graph, if any).
 
         A delta whose base full update we do not hold is counted ``no_base`` and dropped (the
-        peer's next full one brings it back)."""
+        peer's next full one brings it back); a second copy of the last map (``duplicate``) is
+        counted in ``duplicates`` (not a rejection: a pull and a push of one map), no log line."""
         key, payload = event.key, event.payload
         self.counters.inbound(len(payload))
         try:
@@ -60,7 +62,10 @@ class PeerInbox:
                 self.verified.add(m.robot)
                 m = self.maps.take(m)
         except ProtocolError as exc:
-            self.counters.reject(key, exc)
+            if exc.reason == DUPLICATE:  # a map we hold, pulled and pushed (swarm.node.fusion): no log line
+                self.duplicates += 1
+            else:
+                self.counters.reject(key, exc)
             return
         if m is None:
             self.counters.ignore("no_base")

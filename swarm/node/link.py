@@ -40,7 +40,7 @@ class RobotLink:
 
     def __init__(self, session: zenoh.Session | None, cfg: RobotConfig, counters: Counters) -> None:
         self.session, self.cfg, self.counters = session, cfg, counters
-        self.map_seq = self.fused_seq = self.archive_queries = 0
+        self.map_seq = self.fused_seq = self.archive_queries = self.map_pulls = 0
         self.latest_map: bytes | None = None  # the full MapUpdate of our last summary (answers map queries)
         self.frame = map_frame(cfg.core.known_starts)  # what our summaries say
         self.map_encoder = MapEncoder(cfg.robot, secrets.randbits(63), frame=self.frame)  # force_full() on (re)join
@@ -136,6 +136,20 @@ class RobotLink:
             if reply.ok is not None:
                 out.append(PeerMapIn(str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
         return out
+
+    def ask_peer_maps(self, control_q: queue.Queue) -> None:
+        """Ask every robot's map queryable for its latest summary without waiting: each reply comes as
+        a PeerMapIn on ``control_q``, as a pushed one does (ours is skipped). The pull that mends a
+        push route Zenoh did not rebuild (docs/zenoh-notes.md, "Pushes lost after a router restart")."""
+        own = keys.map_summary(self.cfg.swarm, self.cfg.robot)
+
+        def handler(reply) -> None:  # enqueue only
+            if reply.ok is not None and str(reply.ok.key_expr) != own:
+                control_q.put(PeerMapIn(str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+
+        self.map_pulls += 1
+        self.session.get(keys.map_all(self.cfg.swarm), handler=handler, consolidation=zenoh.ConsolidationMode.NONE,
+                         timeout=ARCHIVE_TIMEOUT_S)
 
     def truth_landmarks(self) -> np.ndarray:
         """True landmarks (M, 2) from the world's truth queryable (cached; a noise fault needs them).

@@ -70,7 +70,9 @@ class RobotNode:
         self.link = RobotLink(session, cfg, self.counters)
         self.core = RobotCore(cfg.core, self.link.truth_landmarks, time.monotonic)
         self.inbox = PeerInbox(cfg, self.core, self.counters)
-        self.fusion = FusionWorker(cfg, self.core, self.link.put_fused, self.stop, self.inbox.graphs)
+        self.fusion = FusionWorker(cfg, self.core, self.link.put_fused, self.stop, self.inbox.graphs,
+                                   ask=lambda: self.link.ask_peer_maps(self.control_q))
+        self._asked_at = -float("inf")  # monotonic [s] of the last ask for silent peers' maps
         stall = StallWatch(cfg.stall_s)
         self.loop = FilterLoop(cfg, self.core, self.link, self.fusion, self.counters, stall, self.stop,
                                self.save_checkpoint if cfg.state_dir else None)
@@ -134,6 +136,7 @@ class RobotNode:
             now = time.monotonic()
             self.counters.flush_log(now)
             self.rejoin.check(now, self.loop.gap_pending, self.is_done(), self.core.recorder.step)
+            self._ask_if_silent(now)
             if self.world.seen and not self.world.alive:
                 if self.is_done():
                     return 0
@@ -141,6 +144,16 @@ class RobotNode:
                     self._log(f"no world for {self.cfg.world_timeout_s:g} s at step {self.core.recorder.step}")
                     return 1
         return 0
+
+    def _ask_if_silent(self, now: float) -> None:
+        """Not in lockstep (the fusion thread asks there): a verified live peer's map older than
+        ``wait_peers_s`` [s] -> ask the peers for their maps, at most once per ``wait_peers_s``."""
+        if self.cfg.lockstep or now - self._asked_at < self.cfg.wait_peers_s:
+            return
+        ages = [self.inbox.admission.age(p, now) for p in self.core.peers.peers() if p in self.inbox.verified]
+        if any(a is not None and a > self.cfg.wait_peers_s for a in ages):
+            self._asked_at = now
+            self.link.ask_peer_maps(self.control_q)
 
     def _handle(self, event: Event) -> None:
         """Dispatch one event of ``control_q`` (main thread)."""

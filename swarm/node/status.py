@@ -66,7 +66,8 @@ def trust_text(trust) -> str:
 def robot_status(node, now: float):
     """The robot's ``Status`` (see ``protocol.messages.Status``) from a RobotNode's parts.
 
-    extra: done, world_step, steps, fusion_rounds, fusion_waits_timed_out, archive_queries,
+    extra: done, world_step, steps, fusion_rounds, fusion_waits_timed_out, archive_queries, map_pulls (asks for
+    peers' maps a push did not bring), map_duplicates (second copies of a map held),
     world_alive, world_lost_at (when the world's token last went [s since the epoch], or None),
     lost (comma-separated lost peers), unverified (live tokens not yet heard
     from; not in peers_alive), fused_with (robots of the last fusion round),
@@ -87,7 +88,8 @@ def robot_status(node, now: float):
     lag = max(0, newest - rec.step) * cfg.scenario.params.dt
     extra = {"done": node.is_done(), "world_step": newest, "steps": cfg.steps,
              "fusion_rounds": fw.rounds, "fusion_waits_timed_out": fw.waits_timed_out,
-             "archive_queries": node.link.archive_queries, "world_alive": bool(node.world.alive),
+             "archive_queries": node.link.archive_queries, "map_pulls": node.link.map_pulls,
+             "map_duplicates": node.inbox.duplicates, "world_alive": bool(node.world.alive),
              "world_lost_at": None if node.world.last_lost_wall is None else round(node.world.last_lost_wall, 3),
              "lost": ",".join(lost), "unverified": ",".join(unverified), "fused_with": ",".join(fw.fused_with),
              "checkpoint_step": node.checkpoint_step, "old_frames": loop.old_frames,
