@@ -8,7 +8,7 @@ every ``truth_poll_s``, the world's GroundTruth (true landmarks, true poses), ev
 the world's TruthLog (whole true trajectories). Callbacks only enqueue (key, payload,
 receive time); this thread decodes and logs (``swarm.node.viewer_log``). It stops when
 ``stop`` is set or after ``timeout_s`` (asking a last truth log then), or
-(``exit_with_world``) once the world's token went and a last truth log was asked. The
+(``exit_with_world``) once the world's token went and a last truth log and status were asked. The
 subscribers live in one ``contextlib.ExitStack``, undeclared in reverse order on the way out.
 """
 from __future__ import annotations
@@ -26,6 +26,9 @@ from protocol import keys
 from protocol.events import chaos
 from protocol.results import truth_log
 from swarm.node.viewer_log import SwarmView
+
+
+_LAST = frozenset({"truthlog", "status"})  # asked once more when the world leaves
 
 
 @dataclass(frozen=True)
@@ -102,7 +105,7 @@ class LiveViewer:
     def _over(self, elapsed: float) -> bool:
         if self.cfg.timeout_s is not None and elapsed > self.cfg.timeout_s:
             return True
-        return self.cfg.exit_with_world and self.asked_last_log and "truthlog" not in self.in_flight
+        return self.cfg.exit_with_world and self.asked_last_log and not _LAST & self.in_flight
 
     def _tick(self, now: float) -> None:
         sw = self.cfg.swarm
@@ -112,9 +115,10 @@ class LiveViewer:
             if now >= self.next[tag] and tag not in self.in_flight:
                 self.next[tag] = now + period
                 self._ask(tag, key)
-        if self.world_gone and not self.asked_last_log and "truthlog" not in self.in_flight:
-            self.asked_last_log = True  # the world may linger a little: one last look at its truth
-            self._ask("truthlog", truth_log(sw))
+        if self.world_gone and not self.asked_last_log and not _LAST & self.in_flight:
+            self.asked_last_log = True  # the world may linger a little: one last look at its truth, and
+            self._ask("truthlog", truth_log(sw))  # at the robots' status (a short run's last traffic figures)
+            self._ask("status", keys.status_all(sw))
 
     def _handle(self, tag: str, key, payload, wall_ns: int) -> int:
         if tag == "end":
