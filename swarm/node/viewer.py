@@ -37,7 +37,7 @@ class ViewConfig:
 
     swarm: str
     truth_poll_s: float = 1.0
-    status_poll_s: float = 1.0
+    status_poll_s: float = 0.5  # a lockstep run of a few hundred steps lasts ~1.5 s: >= 3 samples
     truth_log_poll_s: float = 5.0
     timeout_s: float | None = None
     exit_with_world: bool = True
