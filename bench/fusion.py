@@ -15,12 +15,19 @@ Run with ``python bench/fusion.py`` (from the repo root) [--landmarks 35]
 
 Prints the median wall time and the median CPU time of the process over the repeats:
 on a shared machine the wall time includes waiting for the CPU, the CPU time does not.
-Target: < 5 ms per round, 5 robots x 100 particles, 35 landmarks.
+The last column times each round a second time with the numpy batch Weiszfeld iteration
+that the compiled kernel replaced (its oracle, tests/weiszfeld_oracle.py) in place of the
+kernel, interleaved repeat by repeat on the same inputs: the median of the per-repeat
+ratios kernel / oracle (CPU time), the figure that survives a noisy machine; the footer
+gives the largest difference of the fused positions between the two. Target: < 5 ms per
+round, 5 robots x 100 particles, 35 landmarks.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -28,7 +35,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+import weiszfeld_oracle  # noqa: E402
+
+from swarm.core.fusion import median as median_module  # noqa: E402
+from swarm.core.fusion import rules as rules_module  # noqa: E402
 from swarm.core.fusion.rules import RULES, FusionParams  # noqa: E402
 from swarm.core.fusion.types import RobotMap  # noqa: E402
 
@@ -89,27 +101,72 @@ def distinct_points(maps: list[RobotMap]) -> np.ndarray:
                      for l in range(m.ids.size)])  # noqa: E741  (l: a landmark, as in the paper)
 
 
+def oracle_weiszfeld():
+    """The oracle's ``weiszfeld`` with the kernel's signature, its own buffers reused per
+    shape (as the library reused them before the kernel)."""
+    buffers: dict[int, weiszfeld_oracle.Workspace] = {}
+
+    def weiszfeld(px, py, w, start, tol, max_iter, newton=True, workspace=None):
+        ws = buffers.get(px.shape[1])
+        if ws is None or not ws.fits(*px.shape):
+            ws = buffers[px.shape[1]] = weiszfeld_oracle.Workspace(*px.shape)
+        return weiszfeld_oracle.weiszfeld(px, py, w, start, tol, max_iter, newton, ws)
+    return weiszfeld
+
+
+ORACLE = oracle_weiszfeld()
+
+
+@contextlib.contextmanager
+def oracle_median():
+    """Within the block the fusion rules run the oracle's Weiszfeld iteration."""
+    kernel = rules_module.weiszfeld
+    rules_module.weiszfeld = median_module.weiszfeld = ORACLE
+    try:
+        yield
+    finally:
+        rules_module.weiszfeld = median_module.weiszfeld = kernel
+
+
+def _timed(rule, maps, params) -> tuple[float, float, object]:
+    """(wall, CPU) seconds of one ``rule(maps, params)``, and its result."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = rule(maps, params)
+    return time.perf_counter() - t0, time.process_time() - c0, out
+
+
 def time_rule(rule, maps: list[RobotMap], params: FusionParams,
-              repeats: int) -> tuple[float, float]:
-    """(wall, CPU) median time of ``rule(maps, params)`` in ms over ``repeats``."""
-    rule(maps, params)  # warm-up
-    wall, cpu = [], []
+              repeats: int) -> tuple[float, float, float, float]:
+    """Median (wall, CPU) ms of ``rule(maps, params)`` over ``repeats``, the median ratio
+    of the CPU times kernel / oracle of the same repeats, and the largest difference of
+    the fused positions between the two [m]."""
+    with oracle_median():
+        want = rule(maps, params)  # warm-up
+    got = rule(maps, params)
+    wall, cpu, ratio = [], [], []
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        rule(maps, params)
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
+        w, c, _ = _timed(rule, maps, params)
+        with oracle_median():
+            _, c_oracle, _ = _timed(rule, maps, params)
+        wall.append(w)
+        cpu.append(c)
+        ratio.append(c / c_oracle if c_oracle > 0 else np.nan)
+    diff = float(np.abs(got.positions - want.positions).max(initial=0.0))
+    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu)), float(np.nanmedian(ratio)), diff
 
 
 def table(title: str, maps: dict[int, list[RobotMap]], repeats: int) -> None:
-    """Print rule x robots -> median wall (CPU) ms per round."""
+    """Print rule x robots -> median wall (CPU) ms per round and kernel / oracle."""
     params = FusionParams()
-    print(title)
-    print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}" for c in maps))
+    print(f"{title}; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}{'k/oracle':>10s}" for c in maps))
+    largest = 0.0
     for name, rule in RULES.items():
         cells = [time_rule(rule, m, params, repeats) for m in maps.values()]
-        print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}" for wall, cpu in cells))
+        largest = max([largest] + [diff for *_, diff in cells])
+        print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}{ratio:10.2f}"
+                                     for wall, cpu, ratio, _ in cells))
+    print(f"largest |fused position kernel - oracle|: {largest:.2e} m")
 
 
 def run(landmarks: int, particles: int, repeats: int, steps: int, realistic: bool = True,

@@ -1,8 +1,9 @@
-"""Compile the filter's kernels once: ``python -m swarm.core.warm``.
+"""Compile the filter's kernels and the fusion's median kernel once: ``python -m swarm.core.warm``.
 
-numba compiles ``swarm.core.kernel`` on its first call and caches the machine code
-(``cache=True``; docs/design.md). A cold compile takes ~20 s on a 2-core machine (longer
-under load), so many robot processes starting at once on a fresh install would each pay it.
+numba compiles ``swarm.core.kernel`` and ``swarm.core.fusion.kernel_median`` on their first
+call and caches the machine code (``cache=True``; docs/design.md). A cold compile takes ~20 s
+(the median kernel ~3 s more) on a 2-core machine (longer under load), so many robot processes
+starting at once on a fresh install would each pay it.
 Running this once after installing (``.ci/run`` and the README's set-up do) fills the cache:
 every later process loads it in ~1 s.
 """
@@ -13,6 +14,7 @@ import time
 import numpy as np
 
 from swarm.core import fastslam2
+from swarm.core.fusion.weiszfeld import weiszfeld
 from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.params import Params
 from swarm.core.particles import draw_epoch, init_particles, stratified_indices
@@ -20,7 +22,8 @@ from swarm.core.particles import draw_epoch, init_particles, stratified_indices
 
 def warm() -> float:
     """Call every kernel (both motion models' predict, an epoch with new and with mapped
-    landmarks, stratified resampling) on a few particles; returns the seconds it took."""
+    landmarks, stratified resampling) on a few particles, and the Weiszfeld kernel on two
+    point sets; returns the seconds it took."""
     t0 = time.perf_counter()
     p, rng = Params(particles=8), np.random.default_rng(0)
     z, ids = np.array([[5.0, 0.1], [7.0, -0.4]]), np.array([0, 1], dtype=np.int64)
@@ -30,8 +33,10 @@ def warm() -> float:
             ps = fastslam2.predict(ps, np.array([1.0, 0.01]), p.dt, motion, p.Q)
             ps = fastslam2.observe(ps, z, ids, 1, p.R, 1.0, draw_epoch(rng, p.particles))
     stratified_indices(np.full(4, 0.25), rng.random(4))
+    px, py = rng.normal(size=(2, 2, 5))  # two sets of 5 points [m], the weighted mean as start
+    weiszfeld(px, py, np.full((2, 5), 0.2), np.stack((px.mean(1), py.mean(1)), axis=1), 1e-4, 100)
     return time.perf_counter() - t0
 
 
 if __name__ == "__main__":
-    print(f"cslam: filter kernels ready in {warm():.1f} s")
+    print(f"cslam: filter and median kernels ready in {warm():.1f} s")

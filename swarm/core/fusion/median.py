@@ -26,9 +26,10 @@ which always descends; f decreases over accepted iterates and the fixed point is
 same (iteration counts and distances measured: docs/design.md section 5).
 ``newton=False`` is plain Weiszfeld-Vardi-Zhang.
 
-The iteration itself is in ``swarm.core.fusion.weiszfeld`` (vectorised over sets; a set's
-result is recorded when its step drops below tol, so converged sets stop changing while
-the others go on).
+The iteration itself is ``swarm.core.fusion.weiszfeld``, a compiled kernel
+(``swarm.core.fusion.kernel_median``) that iterates each set on its own and records a set's
+result when its step drops below tol; the numpy batch version it replaced is kept as its
+oracle in tests/weiszfeld_oracle.py.
 """
 from __future__ import annotations
 

@@ -3,150 +3,28 @@
 Works on prepared arrays: point coordinates as separate x and y planes (B, P), weights
 (B, P) (zeros = padding), float64. See ``swarm.core.fusion.median`` for the algorithm.
 
-Each evaluation proposes a Newton step (clipped to a trust radius once one failed),
-else the Vardi-Zhang step. An evaluation that raised f undoes its step: after a Newton
-step the data point the accepted iterate is drawn to is tried once (a median sitting
-on a data point), then the Newton step from the accepted iterate is backtracked by 4x
-while it is longer than the Vardi-Zhang step, which is taken last (it always descends).
-
-Speed matters (five medians of 35 x 500 points per fusion round): buffers come from a
-``Workspace``, the sets still moving are compacted when half are done, dot products go
-through np.vecdot, and the per-step bookkeeping is kept to few numpy calls because call
-overhead, not arithmetic, dominates small batches.
+The iteration is the compiled kernel ``swarm.core.fusion.kernel_median`` (one set after
+another, scalar code per set: numpy's call overhead, not arithmetic, dominated the small
+batches of a fusion round when it was vectorised over sets). This module is its Python
+entry point: it hands the kernel C-contiguous float64 arrays, so one compiled signature
+serves every caller (compiled once per machine: ``python -m swarm.core.warm``), and imports
+it on the first call, so that importing the fusion does not load numba (~0.4 s of every
+``cslam`` start-up; tests/test_cli_status.py).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from swarm.core.fusion.workspace import NEWTON, SNAP, VZ, WorkingSets, Workspace
+from swarm.core.fusion.workspace import Workspace
 
-COINCIDE = 1e-12  # [m] distance at or below which the iterate sits on a data point
+__all__ = ["COINCIDE", "weiszfeld"]
 
-
-def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Dot products over the last axis, (..., P) x (..., P) -> (...) (np.vecdot if any)."""
-    return _VECDOT(a, b)
+COINCIDE = 1e-12  # [m] the kernel's (kernel_median.COINCIDE, tested equal), here without numba
 
 
-_VECDOT = getattr(np, "vecdot", None) or (lambda a, b: np.einsum("...p,...p->...", a, b))
-
-
-def _evaluate(work: WorkingSets):
-    """Distances and Weiszfeld sums at the current iterates (eqs. 6-7).
-
-    Returns f (m,) objective, s (m,) = sum w/d, pull R (m, 2) = sum (w/d)(x - y),
-    eta (m,) weight on the iterate (None when no iterate is on a data point), and the
-    (m, P) planes dx, dy, d^2, inv = w/d.
-    """
-    dx, dy, d, d2, inv = work.scratch[:5]
-    np.subtract(work.px, work.y[:, :1], out=dx)
-    np.subtract(work.py, work.y[:, 1:], out=dy)
-    np.add(np.multiply(dx, dx, out=d), np.multiply(dy, dy, out=inv), out=d2)
-    np.sqrt(d2, out=d)
-    eta = None
-    if d2.min() <= COINCIDE * COINCIDE:  # Vardi-Zhang: weight on the iterate leaves the sums
-        on_point = d <= COINCIDE
-        eta = np.where(on_point, work.w, 0.0) @ work.ones
-        d[on_point], d2[on_point] = COINCIDE, COINCIDE * COINCIDE
-        np.divide(work.w, d, out=inv)
-        inv[on_point] = 0.0
-    else:
-        np.divide(work.w, d, out=inv)  # w_p / d_p (eq. 7)
-    pull = np.empty((d.shape[0], 2))
-    pull[:, 0], pull[:, 1] = rowdot(inv, dx), rowdot(inv, dy)
-    return rowdot(work.w, d), inv @ work.ones, pull, eta, (dx, dy, d2, inv)
-
-
-def _vardi_zhang(y: np.ndarray, s: np.ndarray, pull: np.ndarray, eta) -> np.ndarray:
-    """y' = (1 - gamma) T + gamma y, T - y = R / s, gamma = min(1, eta / r), (m, 2) [m]."""
-    if eta is None:  # no iterate on a data point: the plain Weiszfeld step (eq. 7)
-        return y + pull / s[:, None]
-    r = np.hypot(pull[:, 0], pull[:, 1])
-    moves = r > eta  # otherwise y is the median (Vardi-Zhang optimality condition)
-    gamma = np.minimum(eta / np.where(moves, r, 1.0), 1.0)
-    return y + np.where(moves, (1.0 - gamma) / np.where(s > 0, s, 1.0), 0.0)[:, None] * pull
-
-
-def _newton(work: WorkingSets, s, pull, eta, planes) -> tuple[np.ndarray, np.ndarray]:
-    """Newton point y + H^-1 R (m, 2) [m] and where it is usable (m,) bool.
-
-    H = s I - sum_p (w_p / d_p^3) (x_p - y)(x_p - y)^T (the Hessian of eq. 6); usable
-    off the data points with det H > 1e-12 s^2 (det H <= s^2 / 4 always).
-    """
-    dx, dy, d2, inv = planes
-    q, qdx = work.scratch[2], work.scratch[5]  # q overwrites d (no longer needed)
-    np.divide(inv, d2, out=q)  # w_p / d_p^3
-    np.multiply(q, dx, out=qdx)
-    sxx, sxy = rowdot(qdx, dx), rowdot(qdx, dy)
-    syy = rowdot(np.multiply(q, dy, out=q), dy)
-    h11, h22 = s - sxx, s - syy
-    det = h11 * h22 - sxy * sxy
-    ok = det > 1e-12 * s * s
-    if eta is not None:
-        ok &= eta == 0.0
-    step = np.empty_like(pull)
-    step[:, 0] = h22 * pull[:, 0] + sxy * pull[:, 1]
-    step[:, 1] = sxy * pull[:, 0] + h11 * pull[:, 1]
-    step /= np.where(ok, det, 1.0)[:, None]
-    return np.add(work.y, step, out=step), ok
-
-
-def _attractor(px: np.ndarray, py: np.ndarray, w: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The data point with the largest w_p / |x_p - y| for each set, (m, 2) [m]."""
-    d = np.hypot(px - y[:, :1], py - y[:, 1:])
-    k = np.argmax(w / np.maximum(d, COINCIDE), axis=1)
-    rows = np.arange(y.shape[0])
-    return np.stack((px[rows, k], py[rows, k]), axis=1)
-
-
-def _undo(work: WorkingSets, uphill: np.ndarray, proposal: np.ndarray, kind: np.ndarray) -> None:
-    """Replace the proposals of the sets whose current iterate raised f (in place):
-    snap to the attracting data point once, else backtrack the Newton step 4x (and set
-    the trust radius to it) while longer than the Vardi-Zhang step, else take that."""
-    rows = np.flatnonzero(uphill)
-    acc, dirn, was = work.accepted[rows], work.direction[rows], work.kind[rows]
-    failed, dir_len = np.hypot(*(work.y[rows] - acc).T), np.hypot(*dirn.T)
-    vz_len = np.hypot(*(work.fallback[rows] - acc).T)
-    attractor = _attractor(work.px[rows], work.py[rows], work.w[rows], acc)
-    snap = (was == NEWTON) & ~work.snap_tried[rows] & (np.hypot(*(attractor - acc).T) < failed)
-    shrink = np.where(was == SNAP, dir_len, failed) / 4.0  # backtrack the Newton step
-    back = (was != VZ) & ~snap & (shrink > vz_len) & (dir_len > 0.0)
-    work.trust[rows] = np.where(was != VZ, shrink, work.trust[rows])
-    work.trusting = True
-    target = acc + dirn * (shrink / np.where(dir_len > 0.0, dir_len, 1.0))[:, None]
-    proposal[rows] = np.where(snap[:, None], attractor,
-                              np.where(back[:, None], target, work.fallback[rows]))
-    kind[rows] = np.where(snap, SNAP, np.where(back, NEWTON, VZ))
-    work.snap_tried[rows] |= snap
-
-
-def _clip(y: np.ndarray, y_newton: np.ndarray, trust: np.ndarray) -> np.ndarray:
-    """Newton points pulled back to within the trust radius (m,) [m] of y, (m, 2)."""
-    step = y_newton - y
-    length = np.maximum(np.hypot(step[:, 0], step[:, 1]), COINCIDE)
-    return y + step * np.minimum(1.0, trust / length)[:, None]
-
-
-def _step(work: WorkingSets, newton: bool) -> np.ndarray:
-    """Evaluate the current iterates, update the safeguard, return the next (m, 2) [m]."""
-    f, s, pull, eta, planes = _evaluate(work)
-    y_vz = _vardi_zhang(work.y, s, pull, eta)
-    if newton:
-        y_newton, ok = _newton(work, s, pull, eta, planes)
-        if work.trusting:
-            y_newton = _clip(work.y, y_newton, work.trust)
-        proposal = y_newton if ok.all() else np.where(ok[:, None], y_newton, y_vz)
-    else:
-        proposal, ok = y_vz.copy(), np.zeros(f.shape[0], dtype=bool)
-    kind = np.where(ok, NEWTON, VZ)
-    uphill = f > work.best_f * (1.0 + 1e-12)  # above rounding noise
-    if uphill.any():
-        work.accept(np.flatnonzero(~uphill), f, y_vz, proposal, ok)
-        _undo(work, uphill, proposal, kind)
-    else:
-        work.accept(None, f, y_vz, proposal, ok)
-    work.kind = kind
-    return proposal
+def _plane(a: np.ndarray) -> np.ndarray:
+    """a as a C-contiguous, writable float64 array (a copy only when needed)."""
+    return np.require(a, dtype=np.float64, requirements=("C", "W"))
 
 
 def weiszfeld(px: np.ndarray, py: np.ndarray, w: np.ndarray, start: np.ndarray,
@@ -158,30 +36,14 @@ def weiszfeld(px: np.ndarray, py: np.ndarray, w: np.ndarray, start: np.ndarray,
     w : (B, P) float64 weights >= 0 (zeros = padding); start : (B, 2) [m];
     tol [m] : a set stops (and no longer changes) once its step is shorter;
     max_iter : cap (a set still moving then returns the Vardi-Zhang point of its best
-    evaluated iterate); newton : propose safeguarded Newton steps; workspace : buffers
-    to reuse (default: fresh ones). Inputs are copied, never modified.
+    evaluated iterate); newton : propose safeguarded Newton steps; workspace : accepted
+    for callers that share one with other steps, unused (the kernel needs no buffers).
+    Inputs are never modified.
     Returns (medians (B, 2) [m], iterations (B,) int64: evaluations per set).
     """
-    medians = np.array(start, dtype=float)
-    iterations = np.full(medians.shape[0], max_iter, dtype=np.int64)
-    if medians.shape[0] == 0:
-        return medians, iterations
-    if workspace is None or not workspace.fits(*px.shape):
-        workspace = Workspace(*px.shape)
-    work = WorkingSets(px, py, w, medians, workspace)
-    live = np.ones(medians.shape[0], dtype=bool)  # converged sets ride along until
-    for k in range(1, max_iter + 1):              # half the working rows are done
-        proposal = _step(work, newton)
-        step = proposal - work.y
-        done = live & (np.hypot(step[:, 0], step[:, 1]) <= tol)
-        work.y = proposal
-        if done.any():
-            medians[work.rows[done]], iterations[work.rows[done]] = proposal[done], k
-            live &= ~done
-            if not live.any():
-                return medians, iterations
-            if 2 * np.count_nonzero(live) <= live.size:
-                work.keep(live)
-                live = np.ones(work.rows.size, dtype=bool)
-    medians[work.rows[live]] = work.fallback[live]
-    return medians, iterations
+    from swarm.core.fusion.kernel_median import weiszfeld_sets  # noqa: PLC0415  lazy: numba ~0.4 s, at the first median
+
+    del workspace  # the compiled iteration works in registers, one set at a time
+    start = _plane(start).reshape(-1, 2)
+    return weiszfeld_sets(_plane(px), _plane(py), _plane(w), start, float(tol), int(max_iter),
+                          bool(newton))
