@@ -15,12 +15,14 @@ Run with ``python bench/fusion.py`` (from the repo root) [--landmarks 35]
 
 Prints the median wall time and the median CPU time of the process over the repeats:
 on a shared machine the wall time includes waiting for the CPU, the CPU time does not.
-The last column times each round a second time with the numpy batch Weiszfeld iteration
-that the compiled kernel replaced (its oracle, tests/weiszfeld_oracle.py) in place of the
-kernel, interleaved repeat by repeat on the same inputs: the median of the per-repeat
-ratios kernel / oracle (CPU time), the figure that survives a noisy machine; the footer
-gives the largest difference of the fused positions between the two. Target: < 5 ms per
-round, 5 robots x 100 particles, 35 landmarks.
+The last column times each round a second time with the numpy code that the compiled stack
+and reweighting kernels replaced (their oracles: tests/stack_oracle.py for ``stack_maps``,
+every rule; tests/reweight_oracle.py for the MP/TMP loop, with the compiled median) in
+place of the kernels, interleaved repeat by repeat on the same inputs: the median of the
+per-repeat ratios kernel / oracle (CPU time), the figure that survives a noisy machine; the
+footer gives the largest difference of the fused positions between the two (0: the kernels
+add in numpy's order). Target (issue 16): <= 1 ms per mp round, 5 robots x 100 particles,
+35 landmarks.
 """
 from __future__ import annotations
 
@@ -37,9 +39,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-import weiszfeld_oracle  # noqa: E402
+import reweight_oracle  # noqa: E402
+import stack_oracle  # noqa: E402
 
-from swarm.core.fusion import median as median_module  # noqa: E402
+from swarm.core.fusion import baselines as baselines_module  # noqa: E402
 from swarm.core.fusion import rules as rules_module  # noqa: E402
 from swarm.core.fusion.rules import RULES, FusionParams  # noqa: E402
 from swarm.core.fusion.types import RobotMap  # noqa: E402
@@ -101,31 +104,17 @@ def distinct_points(maps: list[RobotMap]) -> np.ndarray:
                      for l in range(m.ids.size)])  # noqa: E741  (l: a landmark, as in the paper)
 
 
-def oracle_weiszfeld():
-    """The oracle's ``weiszfeld`` with the kernel's signature, its own buffers reused per
-    shape (as the library reused them before the kernel)."""
-    buffers: dict[int, weiszfeld_oracle.Workspace] = {}
-
-    def weiszfeld(px, py, w, start, tol, max_iter, newton=True, workspace=None):
-        ws = buffers.get(px.shape[1])
-        if ws is None or not ws.fits(*px.shape):
-            ws = buffers[px.shape[1]] = weiszfeld_oracle.Workspace(*px.shape)
-        return weiszfeld_oracle.weiszfeld(px, py, w, start, tol, max_iter, newton, ws)
-    return weiszfeld
-
-
-ORACLE = oracle_weiszfeld()
-
-
 @contextlib.contextmanager
 def oracle_median():
-    """Within the block the fusion rules run the oracle's Weiszfeld iteration."""
-    kernel = rules_module.weiszfeld
-    rules_module.weiszfeld = median_module.weiszfeld = ORACLE
+    """Within the block the fusion rules run the numpy code the stack and reweighting kernels
+    replaced (``stack_maps`` of every rule, the MP/TMP reweighting loop)."""
+    saved = rules_module.stack_maps, baselines_module.stack_maps, rules_module._reweight
+    rules_module.stack_maps = baselines_module.stack_maps = stack_oracle.stack_maps
+    rules_module._reweight = reweight_oracle.reweight
     try:
         yield
     finally:
-        rules_module.weiszfeld = median_module.weiszfeld = kernel
+        rules_module.stack_maps, baselines_module.stack_maps, rules_module._reweight = saved
 
 
 def _timed(rule, maps, params) -> tuple[float, float, object]:
@@ -136,36 +125,38 @@ def _timed(rule, maps, params) -> tuple[float, float, object]:
 
 
 def time_rule(rule, maps: list[RobotMap], params: FusionParams,
-              repeats: int) -> tuple[float, float, float, float]:
-    """Median (wall, CPU) ms of ``rule(maps, params)`` over ``repeats``, the median ratio
-    of the CPU times kernel / oracle of the same repeats, and the largest difference of
-    the fused positions between the two [m]."""
+              repeats: int) -> tuple[float, float, float, float, float]:
+    """Median (wall, CPU) ms of ``rule(maps, params)`` over ``repeats``, the median CPU ms of
+    the oracle, the median ratio of the CPU times kernel / oracle of the same repeats, and the
+    largest difference of the fused positions between the two [m]."""
     with oracle_median():
         want = rule(maps, params)  # warm-up
     got = rule(maps, params)
-    wall, cpu, ratio = [], [], []
+    wall, cpu, ratio, oracle = [], [], [], []
     for _ in range(repeats):
         w, c, _ = _timed(rule, maps, params)
         with oracle_median():
             _, c_oracle, _ = _timed(rule, maps, params)
         wall.append(w)
         cpu.append(c)
+        oracle.append(c_oracle)
         ratio.append(c / c_oracle if c_oracle > 0 else np.nan)
     diff = float(np.abs(got.positions - want.positions).max(initial=0.0))
-    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu)), float(np.nanmedian(ratio)), diff
+    return (1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu)), 1e3 * float(np.median(oracle)),
+            float(np.nanmedian(ratio)), diff)
 
 
 def table(title: str, maps: dict[int, list[RobotMap]], repeats: int) -> None:
-    """Print rule x robots -> median wall (CPU) ms per round and kernel / oracle."""
+    """Print rule x robots -> median wall (CPU) ms per round, the oracle's CPU ms, kernel / oracle."""
     params = FusionParams()
     print(f"{title}; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}{'k/oracle':>10s}" for c in maps))
+    print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}{'oracle':>8s}{'k/oracle':>10s}" for c in maps))
     largest = 0.0
     for name, rule in RULES.items():
         cells = [time_rule(rule, m, params, repeats) for m in maps.values()]
         largest = max([largest] + [diff for *_, diff in cells])
-        print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}{ratio:10.2f}"
-                                     for wall, cpu, ratio, _ in cells))
+        print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}{oracle:8.2f}{ratio:10.2f}"
+                                     for wall, cpu, oracle, ratio, _ in cells))
     print(f"largest |fused position kernel - oracle|: {largest:.2e} m")
 
 

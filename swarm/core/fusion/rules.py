@@ -10,7 +10,8 @@ geometric median of the union of the robots' particles (eqs. 6-7);
 D[c] = sum_i w[c, i] |z[c, i] - O| (eq. 9); W[c] = (1/D[c]) / sum_k 1/D[k] (eqs. 11-14);
 then z = sum_c W[c] z_c with z_c = sum_i w[c, i] z[c, i] (eqs. 15-16). TMP-CSLAM starts
 from W = softmax(-a t_c) over C (eqs. 17-19), t_c the first-observation steps.
-All landmarks of a round go through one batched median per reweighting iteration.
+The shared landmarks of a round go through one call of the compiled reweighting loop
+(``kernel_reweight``), which takes them one after another.
 """
 from __future__ import annotations
 
@@ -24,8 +25,6 @@ from swarm.core.fusion.baselines import best, gm, mean, robust_keep, row_median,
 from swarm.core.fusion.stack import Stack, fused_map, stack_maps
 from swarm.core.fusion.trust import TrustState, admissible_maps, is_trusted
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
-from swarm.core.fusion.weiszfeld import weiszfeld
-from swarm.core.fusion.workspace import Workspace
 
 Rule = Callable[[Sequence[RobotMap], FusionParams], FusedMap]
 
@@ -87,13 +86,6 @@ def inverse_distance_weights(distances: np.ndarray, seen: np.ndarray,
     return inv / inv.sum(axis=1, keepdims=True)  # eqs. 13-14
 
 
-def _centred_particles(stack: Stack, rows: np.ndarray, n_p: int) -> tuple[np.ndarray, ...]:
-    """(px, py) (Lm, n_p) of the shared landmarks' particles, centred per landmark."""
-    pts = stack.points[rows, :n_p]
-    centre = stack.local[rows].sum(axis=1) / stack.seen[rows].sum(axis=1)[:, None]
-    return pts[..., 0] - centre[:, :1], pts[..., 1] - centre[:, 1:], centre
-
-
 def _weighted_mean(px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Weighted mean (B, 2) of points given as (B, P) coordinate planes, weights (B, P)."""
     xy = np.stack((np.einsum("bp,bp->b", w, px), np.einsum("bp,bp->b", w, py)), axis=1)
@@ -102,55 +94,35 @@ def _weighted_mean(px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def _reweight(stack: Stack, rows: np.ndarray, initial: np.ndarray,
               params: FusionParams) -> tuple[np.ndarray, np.ndarray]:
-    """R median reweightings of the landmarks ``rows`` (all shared), one batch.
+    """R median reweightings of the landmarks ``rows`` (all shared), one batch (eqs. 6-14).
 
-    A landmark whose median came out exactly (bitwise) as in the previous reweighting
-    iteration is at a fixed point: its D, hence its W, repeat exactly, so every later
-    iteration would repeat too. It leaves the batch, its remaining iterations counted
-    as repeats (common: after one reweighting most medians sit on a robot's collapsed
-    particle cloud and stay there).
-    Returns (W (m, C), iterations (m,)).
+    The compiled ``kernel_reweight.reweight_rows`` takes one landmark after another: wt = W[c]
+    w[c, i] (eq. 8), the median O (eqs. 6-7), D[c] (eq. 9, each robot's own normalised particle
+    weights: with eq. 11's product W[c] * W_median the W[c] cancels, docs/design.md section 1)
+    and W = 1/D normalised (eqs. 11-14). A landmark whose median came out exactly (bitwise) as in
+    the previous iteration is at a fixed point: its D, hence its W, repeat exactly, so it stops,
+    its remaining iterations counted as repeats. The first median starts at the weighted mean
+    (computed here, numpy's sums), later ones at the previous median (``warm_start``) or again at
+    the weighted mean (one kernel call per iteration then). Returns (W (m, C), iterations (m,)).
     """
-    n_p = int(stack.sizes[rows].max())
-    px, py, _ = _centred_particles(stack, rows, n_p)
-    own_w, owner = stack.particle_w[rows, :n_p], stack.owner[rows, :n_p]
+    from swarm.core.fusion.kernel_reweight import gather_rows, point_weights, reweight_rows  # noqa: PLC0415
+
     seen, counts = stack.seen[rows], stack.counts[rows]
-    weights, out_w = initial[rows], initial[rows]
+    sizes = counts.sum(axis=1)
+    centre = stack.local[rows].sum(axis=1) / seen.sum(axis=1)[:, None]  # centred near the medians
+    px, py, own_w, owner = gather_rows(stack.points, stack.particle_w, stack.owner, rows,
+                                       int(sizes.max()), centre)
+    starts = np.cumsum(counts, axis=1) - counts  # (m, C) robot c's first point
+    weights = np.array(initial[rows], dtype=np.float64, order="C")
     iterations = np.zeros(rows.size, dtype=np.int64)
-    active = np.arange(rows.size)
-    workspace, median, previous = Workspace.reused(*px.shape), None, None
-    fixed = np.zeros(1, dtype=bool)  # rows that reached a fixed point in the last iteration
-    for r in range(params.R):
-        if r == 0 or fixed.any():  # (re)index the layout of the active rows
-            m, n_c = seen.shape
-            segments = np.arange(m)[:, None] * n_p + np.cumsum(counts, axis=1) - counts
-            flat_owner = owner + n_c * np.arange(m)[:, None]
-        wt = np.take(weights, flat_owner) * own_w  # eq. 8
-        if median is None or not params.warm_start:  # start at the weighted mean
-            median = _weighted_mean(px, py, wt)
-        median, steps = weiszfeld(px, py, wt, median, params.tol, params.max_iter,
-                                  params.newton, workspace)  # eqs. 6-7
-        # Eq. 9 weights the distances with wt = W[c] w[c, i]; used with W_median = 1/D
-        # alone the robot weights would flip every iteration (W' ~ 1/W). With eq. 11's
-        # product W[c] * W_median the W[c] cancels, so D uses each robot's own
-        # normalised particle weights w[c, i], and W = 1/D normalised (docs/design.md section 1).
-        distances = median_distances(px, py, own_w, segments, seen, median,
-                                     workspace.scratch)  # eq. 9
-        weights = inverse_distance_weights(distances, seen, params.distance_floor)
-        out_w[active], iterations[active] = weights, iterations[active] + steps
-        fixed = np.zeros(1, dtype=bool)
-        if previous is not None and r + 1 < params.R:
-            fixed = np.all(median == previous, axis=1)
-            if fixed.any():
-                iterations[active[fixed]] += steps[fixed] * (params.R - 1 - r)
-                keep = np.flatnonzero(~fixed)
-                if keep.size == 0:
-                    break
-                active, median, weights = active[keep], median[keep], weights[keep]
-                px, py, own_w, owner = px[keep], py[keep], own_w[keep], owner[keep]
-                seen, counts = seen[keep], counts[keep]
-        previous = median
-    return out_w, iterations
+    active, median = np.ones(rows.size, dtype=bool), np.zeros((rows.size, 2))
+    spans = [(0, params.R)] if params.warm_start else [(r, r + 1) for r in range(params.R)]
+    for first, last in spans:
+        start = _weighted_mean(px, py, point_weights(weights, owner, own_w))  # from eq. 8's wt
+        reweight_rows(px, py, own_w, owner, sizes, starts, seen, weights, start, median,
+                      active, iterations, first, last, params.R, float(params.tol), int(params.max_iter),
+                      bool(params.newton), float(params.distance_floor))
+    return weights, iterations
 
 
 def mposterior_weights(stack: Stack, initial: np.ndarray,
@@ -158,10 +130,8 @@ def mposterior_weights(stack: Stack, initial: np.ndarray,
     """Robot weights after R median reweightings (eqs. 6-14), and iterations used.
 
     stack : the round's stacked maps; initial : (L, C) initial robot weights.
-    The shared landmarks go through one batched median per reweighting iteration,
-    padded to the largest landmark's point count (splitting them into a small and a
-    large batch by count was measured slower: the cost of a Weiszfeld pass is mostly
-    numpy call overhead, and a second batch doubles it).
+    The shared landmarks go through the compiled loop together (``_reweight``), padded to the
+    largest landmark's point count; each landmark's medians iterate over its own points only.
     Returns (W (L, C), iterations (L,) Weiszfeld steps summed over the R medians).
     """
     weights = initial.copy()

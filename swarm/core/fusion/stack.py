@@ -3,9 +3,9 @@
 Every fusion rule works on the union of the robots' landmark ids. ``stack_maps`` lays
 the maps out as arrays indexed by landmark l and robot c (local estimates, spreads, time
 stamps), and, for the MP rules, the union of every landmark's particles over the robots
-that saw it, so that a fusion round is a handful of batched numpy operations instead of
-a loop over landmarks. Robots are sorted by name: the rules are exactly invariant to
-input order.
+that saw it, in a loop over robots only (the merging is the compiled ``kernel_stack``;
+its numpy oracle is tests/stack_oracle.py). Robots are sorted by name: the rules are
+exactly invariant to input order.
 
 Duplicate merging: after resampling most of a robot's particles carry identical copies
 of a landmark (on FastSLAM maps the number of distinct positions per landmark and robot
@@ -27,8 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
-from swarm.core.fusion.types import (FusedMap, RobotMap, local_estimates, normalised_weights,
-                                particle_spread)
+from swarm.core.fusion.types import FusedMap, RobotMap, normalised_weights
 
 class Merge(Enum):
     """How a robot's identical particles are merged in the stack (same answers, fewer points)."""
@@ -94,84 +93,50 @@ def _sorted_unique(maps: Sequence[RobotMap]) -> list[RobotMap]:
     return ordered
 
 
-def _particle_rows(ordered: Sequence[RobotMap], ids: np.ndarray):
-    """Every robot's particle rows stacked: (pos (R, N, 2) float64, w (R, N), landmark
-    row (R,), robot (R,)), R = sum of the robots' L_c, N = max particles. A robot with
-    fewer particles is padded with copies of its last particle of weight 0 (they merge
-    into its last run and change nothing)."""
-    n = max(m.n_particles for m in ordered)
-    pos, w, rows, robot = [], [], [], []
-    for c, m in enumerate(ordered):
-        p = m.positions.astype(float)
-        wc = np.broadcast_to(normalised_weights(m), (m.ids.size, m.n_particles))
-        if m.n_particles < n:
-            p = np.concatenate([p, np.repeat(p[:, -1:], n - m.n_particles, axis=1)], axis=1)
-            wc = np.concatenate([wc, np.zeros((m.ids.size, n - m.n_particles))], axis=1)
-        pos.append(p)
-        w.append(wc)
-        rows.append(np.searchsorted(ids, m.ids))
-        robot.append(np.full(m.ids.size, c))
-    return (np.concatenate(pos), np.concatenate(w), np.concatenate(rows),
-            np.concatenate(robot))
+def _sorted_rows(pos: np.ndarray, w: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Merge.ALL: one robot's rows (pos (L_c, N_c, 2) [m], w (L_c, N_c)) padded to n particles
+    with copies of the last one of weight 0, each row sorted on the float32 bit patterns of
+    (x, y), so that any identical pair meets (two float64 points with the same float32 key may
+    still interleave with a third and stay unmerged: still exact). Returns (L_c, n) arrays."""
+    if pos.shape[1] < n:
+        pos = np.concatenate([pos, np.repeat(pos[:, -1:], n - pos.shape[1], axis=1)], axis=1)
+        w = np.concatenate([w, np.zeros((w.shape[0], n - w.shape[1]))], axis=1)
+    key = np.ascontiguousarray(pos.astype(np.float32)).view(np.uint64)[..., 0]
+    order = np.argsort(key, axis=1)
+    return np.take_along_axis(pos, order[..., None], axis=1), np.take_along_axis(w, order, axis=1)
 
 
-def _merged_particles(ordered: Sequence[RobotMap], ids: np.ndarray, merge: Merge):
+def _merged_particles(robots: Sequence[tuple[np.ndarray, ...]], n_l: int, merge: Merge):
     """(points (L, P, 2), particle_w (L, P), owner (L, P), counts (L, C)) of the round.
 
-    Vectorised over robots and landmarks: in every (robot, landmark) row of particles
-    the runs of identical neighbours are marked (after resampling the copies of a
-    particle are neighbours: stratified resampling draws non-decreasing ancestor
-    indices, and compositions of such draws stay non-decreasing), the weights of a run
-    summed with np.bincount, and each run's point scattered to its slot in the
-    landmark's row: robot c's points start after those of robots 0..c-1; rows padded
-    to the longest, P. merge: RUNS as described; ALL sorts each row first on the
-    float32 bit patterns of (x, y), so that any identical pair meets (two float64
-    points with the same float32 key may still interleave with a third and stay
-    unmerged: still exact); NONE keeps every particle.
+    robots : per robot c (sorted) its positions (L_c, N_c, 2) float64 [m], normalised weights
+    (N_c,), landmark rows (L_c,) and the counts (L_c,) of ``kernel_stack.count_runs`` (with
+    merging unless ``merge`` is NONE; recounted here for ALL). In every (robot, landmark) row of particles the runs of
+    identical neighbours are merged (after resampling the copies of a particle are neighbours:
+    stratified resampling draws non-decreasing ancestor indices, and compositions of such draws
+    stay non-decreasing), a run's weights summed, by the compiled ``kernel_stack`` (two passes:
+    count, then write each robot's points after those of robots 0..c-1; rows padded to the
+    longest, P). merge: RUNS as described; ALL sorts each row first (``_sorted_rows``); NONE
+    keeps every particle.
     """
-    n_l, n_c = ids.size, len(ordered)
-    pos, w, lm, robot = _particle_rows(ordered, ids)
-    n_r, n = w.shape
-    if merge is Merge.ALL:
-        key = np.ascontiguousarray(pos.astype(np.float32)).view(np.uint64)[..., 0]
-        order = np.argsort(key, axis=1)
-        pos = np.take_along_axis(pos, order[..., None], axis=1)
-        w = np.take_along_axis(w, order, axis=1)
-    pos, w = pos.reshape(-1, 2), w.ravel()
-    cnt = np.full(n_r, n)
-    if merge is Merge.NONE and any(m.n_particles < n for m in ordered):  # drop the padding copies
-        cnt = np.repeat([m.n_particles for m in ordered], [m.ids.size for m in ordered])
-        real = (np.arange(n) < cnt[:, None]).ravel()
-        pos, w = pos[real], w[real]
-    elif merge is not Merge.NONE and n > 1:
-        new = np.empty((n_r, n), dtype=bool)
-        new[:, 0] = True
-        ends = pos.reshape(n_r, n, 2)
-        np.logical_or(ends[:, 1:, 0] != ends[:, :-1, 0], ends[:, 1:, 1] != ends[:, :-1, 1],
-                      out=new[:, 1:])
-        if not new.all():
-            cnt = new.sum(axis=1)
-            new = new.ravel()
-            w = np.bincount(np.cumsum(new) - 1, weights=w)
-            pos = pos[np.flatnonzero(new)]
-    counts = np.zeros((n_l, n_c), dtype=np.int64)
-    counts[lm, robot] = cnt
-    sizes = counts.sum(axis=1)
-    n_p = int(sizes.max()) if n_l else 0
-    points = np.zeros((n_l * n_p, 2))
-    particle_w = np.zeros(n_l * n_p)
-    owner = np.zeros(n_l * n_p, dtype=np.int64)
-    if w.size:
-        cell_start = np.cumsum(counts, axis=1) - counts  # (L, C) first slot of robot c
-        # flat destination of each point: its landmark row, robot c's first slot there,
-        # its rank among the robot's points of that landmark
-        shift = lm * n_p + cell_start[lm, robot] - (np.cumsum(cnt) - cnt)
-        dest = np.arange(w.size) + np.repeat(shift, cnt)
-        points[dest] = pos
-        particle_w[dest] = w
-        owner[dest] = np.repeat(robot, cnt)
-    points = points.reshape(n_l, n_p, 2)
-    particle_w, owner = particle_w.reshape(n_l, n_p), owner.reshape(n_l, n_p)
+    from swarm.core.fusion.kernel_stack import count_runs, fill_runs  # noqa: PLC0415  lazy: numba
+
+    n, merging = max(w.size for _, w, _, _ in robots), merge is not Merge.NONE
+    counts = np.zeros((n_l, len(robots)), dtype=np.int64)
+    rows_of = []
+    for c, (pos, w, rows, cnt) in enumerate(robots):
+        wr = w[None, :]  # (1, N_c): the same weights in every row
+        if merge is Merge.ALL:
+            pos, wr = _sorted_rows(pos, np.broadcast_to(w, (rows.size, w.size)), n)
+            count_runs(pos, np.zeros((rows.size, 2)), True, cnt, np.empty(wr.shape))
+        counts[rows, c] = cnt
+        rows_of.append((pos, wr, rows))
+    n_p = int(counts.sum(axis=1).max()) if n_l else 0
+    points, particle_w = np.zeros((n_l, n_p, 2)), np.zeros((n_l, n_p))
+    owner = np.zeros((n_l, n_p), dtype=np.int64)
+    starts = np.cumsum(counts, axis=1) - counts  # (L, C) first slot of robot c
+    for c, (pos, wr, rows) in enumerate(rows_of):
+        fill_runs(pos, wr, rows, c, merging, starts, points, particle_w, owner)
     return points, particle_w, owner, counts
 
 
@@ -184,21 +149,33 @@ def stack_maps(maps: Sequence[RobotMap], with_particles: bool = True,
     MP rules need them). merge : how a robot's identical points are merged (``Merge``);
     default ``MERGE_DUPLICATES``.
     """
+    from swarm.core.fusion.kernel_stack import count_runs  # noqa: PLC0415  lazy: numba
+
     ordered = _sorted_unique(maps)
-    ids = np.unique(np.concatenate([m.ids for m in ordered]))
+    all_ids = np.concatenate([m.ids for m in ordered])
+    ids = np.unique(all_ids)
     n_l, n_c = ids.size, len(ordered)
+    robots, merge, local_c, spread_c = [], MERGE_DUPLICATES if merge is None else merge, [], []
+    for m in ordered:
+        w, pos = normalised_weights(m), m.positions.astype(float)
+        local_c.append(w @ pos)  # eq. 15, as local_estimates(m)
+        cnt, squared = np.empty(m.ids.size, dtype=np.int64), np.empty(pos.shape[:2])
+        count_runs(pos, local_c[-1], merge is not Merge.NONE, cnt, squared)  # |z_i - z_c|^2, runs
+        spread_c.append(np.sqrt(squared @ w))  # as particle_spread(m)
+        robots.append((pos, w, cnt))
+    rows = np.searchsorted(ids, all_ids)  # every robot's landmark rows, robot by robot
+    cols = np.repeat(np.arange(n_c), [m.ids.size for m in ordered])
     seen = np.zeros((n_l, n_c), dtype=bool)
-    local = np.zeros((n_l, n_c, 2))
-    first_seen = np.zeros((n_l, n_c), dtype=np.int64)
+    local, first_seen = np.zeros((n_l, n_c, 2)), np.zeros((n_l, n_c), dtype=np.int64)
     spread = np.full((n_l, n_c), np.inf)
-    for c, m in enumerate(ordered):
-        rows = np.searchsorted(ids, m.ids)
-        seen[rows, c] = True
-        local[rows, c] = local_estimates(m)
-        first_seen[rows, c] = m.first_seen
-        spread[rows, c] = particle_spread(m)
+    seen[rows, cols] = True
+    local[rows, cols] = np.concatenate(local_c)
+    first_seen[rows, cols] = np.concatenate([m.first_seen for m in ordered])
+    spread[rows, cols] = np.concatenate(spread_c)
+    per_robot = np.split(rows, np.cumsum([m.ids.size for m in ordered])[:-1])
+    robots = [(pos, w, rows_c, cnt) for (pos, w, cnt), rows_c in zip(robots, per_robot)]
     if with_particles:
-        particles = _merged_particles(ordered, ids, MERGE_DUPLICATES if merge is None else merge)
+        particles = _merged_particles(robots, n_l, merge)
     else:
         particles = (np.zeros((n_l, 0, 2)), np.zeros((n_l, 0)), np.zeros((n_l, 0), np.int64),
                      np.zeros((n_l, n_c), dtype=np.int64))

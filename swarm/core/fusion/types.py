@@ -133,6 +133,16 @@ def local_estimates(m: RobotMap) -> np.ndarray:
     return normalised_weights(m) @ m.positions.astype(float)  # eq. 15, (N,) @ (L, N, 2)
 
 
+def cloud_spread(positions: np.ndarray, local: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted RMS distance sqrt(sum_i w_i |z_i - z_c|^2) of each landmark's particles, (L,) [m].
+
+    positions : (L, N, 2) float64 [m]; local : (L, 2) z_c = w @ positions (eq. 15) [m];
+    w : (N,) normalised particle weights.
+    """
+    dx, dy = positions[..., 0] - local[:, :1], positions[..., 1] - local[:, 1:]  # z_i - z_c
+    return np.sqrt((np.square(dx) + np.square(dy)) @ w)  # |z_i - z_c|^2 summed with weights w_i
+
+
 def _deviations(m: RobotMap) -> np.ndarray:
     """Particle positions relative to the local estimates, (L, N, 2) [m]."""
     positions = m.positions.astype(float)
@@ -153,5 +163,5 @@ def particle_spread(m: RobotMap) -> np.ndarray:
 
     sqrt(sum_i w_i |z_i - z_c|^2) = sqrt(trace of ``spread_covariances``).
     """
-    dev = _deviations(m)
-    return np.sqrt(np.einsum("lnk,lnk->ln", dev, dev) @ normalised_weights(m))
+    w, positions = normalised_weights(m), m.positions.astype(float)
+    return cloud_spread(positions, w @ positions, w)  # eq. 15 for z_c

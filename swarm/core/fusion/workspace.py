@@ -1,10 +1,11 @@
 """Reused float64 scratch planes of a fusion round (``swarm.core.fusion.rules``).
 
 Fresh large arrays are slow here: malloc maps every temporary above 128 kB anew and
-each first touch of a page faults (in this VM that was ~10 % of a fusion round), so the
-per-particle distances of eq. 9 are computed in preallocated planes that are reused
-across medians and rounds (``Workspace.reused``). The Weiszfeld iteration itself (the
-compiled ``swarm.core.fusion.kernel_median``) needs no buffers.
+each first touch of a page faults (in this VM that was ~10 % of a fusion round), so
+scratch planes are preallocated and reused across medians and rounds
+(``Workspace.reused``; ``rules.median_distances`` takes them for eq. 9's distances). The
+compiled kernels of a round (``kernel_median``, ``kernel_stack``, ``kernel_reweight``) need no
+such buffers: they work point by point.
 """
 from __future__ import annotations
 
