@@ -42,27 +42,45 @@ CONTROL_DELAY_S = 0.0
 MRCLAM_PARAMS = Params(sigma_v=0.06, sigma_g=0.12, sigma_r=0.15, sigma_b=0.03, particles=100)
 
 
+def merged_runs(dt: Sequence[float], same: np.ndarray, observed: np.ndarray,
+                max_dt: float = MAX_MERGED_DT) -> tuple[list[int], list[float]]:
+    """The rule of ``coalesce`` on arrays: frames (F,) of durations dt [s], ``same`` (F - 1,) True
+    where frame i + 1 holds frame i's control, ``observed`` (F,). Returns the last frame of each
+    merged run and the run's summed dt [s], added left to right: a run ends at an observation,
+    before a frame with another control, or before its dt would exceed ``max_dt`` [s]."""
+    ends, dts, acc = [], [], None
+    dt, same, observed = [float(x) for x in dt], same.tolist(), observed.tolist()
+    for i, d in enumerate(dt):
+        if acc is not None and (not same[i - 1] or acc + d > max_dt):
+            ends.append(i - 1)
+            dts.append(acc)
+            acc = None
+        acc = d if acc is None else acc + d
+        if observed[i]:
+            ends.append(i)
+            dts.append(acc)
+            acc = None
+    if acc is not None:
+        ends.append(len(dt) - 1)
+        dts.append(acc)
+    return ends, dts
+
+
 def coalesce(frames, max_dt: float = MAX_MERGED_DT) -> Iterator[Frame]:
-    """Merge runs of consecutive frames that hold the same control into one frame.
+    """Merge runs of consecutive frames that hold the same control into one frame (``merged_runs``).
 
     A run ends at an observation (which the merged frame carries) or when its summed dt
     would exceed ``max_dt`` [s].  With a held (v, omega) one Euler step over the summed dt
     differs from the separate steps by < 1e-4 m at MRCLAM speeds (|omega dt| <= 0.05 rad),
-    and the filter runs 3-6x fewer predicts.
+    and the filter runs 3-6x fewer predicts. The merged frame is its last frame with the summed dt.
     """
-    pending = None
-    for f in frames:
-        if pending is not None and (not np.array_equal(f.control, pending.control)
-                                    or pending.dt + f.dt > max_dt):
-            yield pending
-            pending = None
-        pending = f if pending is None else Frame(f.robot, f.step, f.t, pending.dt + f.dt, f.control, f.observed,
-                                                  f.z, f.ids)
-        if f.observed:
-            yield pending
-            pending = None
-    if pending is not None:
-        yield pending
+    frames = list(frames)
+    same = np.array([np.array_equal(b.control, a.control) for a, b in zip(frames, frames[1:])], dtype=bool)
+    ends, dts = merged_runs([f.dt for f in frames], same, np.array([f.observed for f in frames], dtype=bool),
+                            max_dt)
+    for i, d in zip(ends, dts):
+        f = frames[i]
+        yield f if d == f.dt else dataclasses.replace(f, dt=d)
 
 
 def tick_of(t: float) -> int:
@@ -71,8 +89,11 @@ def tick_of(t: float) -> int:
 
 
 def _restepped(rid: str, replay) -> Iterator[tuple[float, str, Frame]]:
-    for f in coalesce(replay):
-        yield f.t, rid, dataclasses.replace(f, step=tick_of(f.t))
+    """(t [s], rid, frame) of ``replay``'s merged frames (``merged_runs``), stepped on the common tick."""
+    ends, dts = merged_runs(replay.dt, replay.same_control(), replay.observed())
+    for i, d in zip(ends, dts):
+        t = float(replay.t[i])
+        yield t, rid, replay.frame(i, dt=d, step=tick_of(t))
 
 
 def select_robots(run, robots: Sequence[str] | None) -> list[str]:

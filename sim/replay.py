@@ -185,19 +185,25 @@ class MrclamReplay(Iterator[Frame]):
         if i >= self.t.shape[0]:
             raise StopIteration
         self._next = i + 1
+        return self.frame(i)
+
+    def frame(self, i: int, dt: float | None = None, step: int | None = None) -> Frame:
+        """Frame i (0-based; its step i + 1 unless ``step``), its own dt [s] unless ``dt`` (a merged one)."""
         lo, hi = int(self._lo[i]), int(self._hi[i])
+        step = i + 1 if step is None else step
+        dt = float(self.dt[i]) if dt is None else dt
         if hi > lo:
-            return Frame(
-                robot=self.robot,
-                step=i + 1,
-                t=float(self.t[i]),
-                dt=float(self.dt[i]),
-                control=self._u[i].copy(),
-                observed=True,
-                z=self._z[lo:hi].copy(),
-                ids=self._ids[lo:hi].copy(),
-            )
-        return Frame(robot=self.robot, step=i + 1, t=float(self.t[i]), dt=float(self.dt[i]), control=self._u[i].copy())
+            return Frame(robot=self.robot, step=step, t=float(self.t[i]), dt=dt, control=self._u[i].copy(),
+                         observed=True, z=self._z[lo:hi].copy(), ids=self._ids[lo:hi].copy())
+        return Frame(robot=self.robot, step=step, t=float(self.t[i]), dt=dt, control=self._u[i].copy())
+
+    def observed(self) -> np.ndarray:
+        """(F,) bool: frame i carries landmark measurements (from the not yet yielded ones on: all F)."""
+        return self._hi > self._lo
+
+    def same_control(self) -> np.ndarray:
+        """(F - 1,) bool: frame i + 1 holds exactly the control of frame i."""
+        return np.all(self._u[1:] == self._u[:-1], axis=1)
 
 
 def mrclam_frames(

@@ -1,4 +1,5 @@
 """MRCLAM replay through filters and fusion (on the committed short slice of Dataset6)."""
+import dataclasses
 import json
 import subprocess
 import sys
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from swarm.core.frames import Frame
-from sim.dataset_plan import coalesce
+from sim.dataset_plan import coalesce, merged_runs
 from swarm.run.dataset import simulate_dataset
 
 SLICE = Path(__file__).parent / "data" / "mrclam_slice"
@@ -26,6 +27,37 @@ def test_coalesce_merges_held_controls_up_to_an_observation():
     assert [f.step for f in out] == [3, 4, 9, 13]
     assert out[0].observed and np.isclose(out[0].dt, 0.06) and np.isclose(out[2].dt, 0.1)
     assert np.isclose(sum(f.dt for f in out), sum(f.dt for f in frames))
+
+
+def test_the_plan_merges_a_replay_as_coalesce_merges_its_frames():
+    """The plan merges from the replay's arrays (``_restepped``); the same frames as ``coalesce``
+    over the replay's Frame objects, re-stepped, field by field and bit for bit."""
+    from sim.dataset_plan import _restepped, tick_of
+    from sim.mrclam import load_run
+    from sim.replay import mrclam_frames
+
+    run, observed = load_run(SLICE), 0
+    for rid in ("r1", "r2", "r3", "r4", "r5"):
+        fast = [f for _, _, f in _restepped(rid, mrclam_frames(run, rid))]
+        slow = [dataclasses.replace(f, step=tick_of(f.t)) for f in coalesce(mrclam_frames(run, rid))]
+        assert len(fast) == len(slow) > 10
+        observed += sum(f.observed for f in fast)
+        for a, b in zip(fast, slow):
+            assert (a.robot, a.step, a.t, a.dt, a.observed) == (b.robot, b.step, b.t, b.dt, b.observed)
+            for name in ("control", "z", "ids"):
+                assert getattr(a, name).tobytes() == getattr(b, name).tobytes() and getattr(a, name).shape == \
+                    getattr(b, name).shape, name
+    assert observed > 10  # the slice's measurements are among them
+
+
+def test_merged_runs_ends_runs_at_observations_control_changes_and_max_dt():
+    dt = [0.04, 0.04, 0.04, 0.02, 0.02, 0.05]
+    same = np.array([True, True, True, False, True])
+    observed = np.array([False, True, False, False, False, False])
+    ends, dts = merged_runs(dt, same, observed, max_dt=0.1)  # frame 1 observes, frame 4 has another control
+    assert ends == [1, 3, 5] and dts == [0.04 + 0.04, 0.04 + 0.02, 0.02 + 0.05]
+    ends, dts = merged_runs(dt, same, np.zeros(6, dtype=bool), max_dt=0.07)  # 0.04 + 0.04 > 0.07
+    assert ends == [0, 1, 3, 5] and dts == [0.04, 0.04, 0.04 + 0.02, 0.02 + 0.05]
 
 
 @pytest.fixture(scope="module")
