@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from swarm.core.fusion import stack as stack_module
-from swarm.core.fusion.rules import (RULES, FusionParams, median_distances, mp_initial_weights,
-                                mposterior_weights)
+from reweight_oracle import median_distances  # the oracle's eq. 9 (the library's is compiled)
+from swarm.core.fusion.rules import RULES, FusionParams, mp_initial_weights, mposterior_weights
 from swarm.core.fusion.stack import Merge, stack_maps
 from swarm.core.fusion.types import RobotMap, local_estimates
 from test_fusion_rules import assert_rule_matches_loop

@@ -129,27 +129,28 @@ class RobotLink:
                 yield str(reply.ok.key_expr), reply.ok.payload.to_bytes()
 
     def peer_maps(self) -> list[PeerMapIn]:
-        """The peers' latest summaries, asked for (a resumed robot: they may publish no more)."""
-        out = []
-        for reply in self.session.get(keys.map_all(self.cfg.swarm), consolidation=zenoh.ConsolidationMode.NONE,
-                                      timeout=1.0):
-            if reply.ok is not None:
-                out.append(PeerMapIn(str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
-        return out
+        """The peers' latest summaries, asked for and waited for (a resumed robot: they may publish no more)."""
+        got = (self._peer_map(r) for r in self.session.get(
+            keys.map_all(self.cfg.swarm), consolidation=zenoh.ConsolidationMode.NONE, timeout=1.0))
+        return [e for e in got if e is not None]
 
     def ask_peer_maps(self, control_q: queue.Queue) -> None:
         """Ask every robot's map queryable for its latest summary without waiting: each reply comes as
-        a PeerMapIn on ``control_q``, as a pushed one does (ours is skipped). The pull that mends a
-        push route Zenoh did not rebuild (docs/zenoh-notes.md, "Pushes lost after a router restart")."""
-        own = keys.map_summary(self.cfg.swarm, self.cfg.robot)
-
+        a PeerMapIn on ``control_q``, as a pushed one does. The pull that mends a push route Zenoh did
+        not rebuild (docs/zenoh-notes.md, "Pushes lost after a router restart")."""
         def handler(reply) -> None:  # enqueue only
-            if reply.ok is not None and str(reply.ok.key_expr) != own:
-                control_q.put(PeerMapIn(str(reply.ok.key_expr), reply.ok.payload.to_bytes()))
+            if (event := self._peer_map(reply)) is not None:
+                control_q.put(event)
 
         self.map_pulls += 1
         self.session.get(keys.map_all(self.cfg.swarm), handler=handler, consolidation=zenoh.ConsolidationMode.NONE,
                          timeout=ARCHIVE_TIMEOUT_S)
+
+    def _peer_map(self, reply) -> PeerMapIn | None:
+        """A map query's reply as a PeerMapIn; None for an error reply or our own map."""
+        if reply.ok is None or str(reply.ok.key_expr) == keys.map_summary(self.cfg.swarm, self.cfg.robot):
+            return None
+        return PeerMapIn(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
 
     def truth_landmarks(self) -> np.ndarray:
         """True landmarks (M, 2) from the world's truth queryable (cached; a noise fault needs them).

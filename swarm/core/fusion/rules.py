@@ -29,7 +29,7 @@ from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 Rule = Callable[[Sequence[RobotMap], FusionParams], FusedMap]
 
 __all__ = ["FusionParams", "RULES", "Rule", "fuse", "mp", "tmp", "robust", "agrees_with_trusted",
-           "mp_initial_weights", "tmp_initial_weights", "median_distances", "inverse_distance_weights"]
+           "mp_initial_weights", "tmp_initial_weights"]
 
 
 def mp_initial_weights(seen: np.ndarray) -> np.ndarray:
@@ -51,39 +51,6 @@ def tmp_initial_weights(seen: np.ndarray, first_seen: np.ndarray, a: float) -> n
     logits -= logits.max(axis=1, keepdims=True)
     e = np.exp(logits)  # exp(-inf) = 0 for robots that did not see the landmark
     return e / e.sum(axis=1, keepdims=True)  # eqs. 17-19
-
-
-def median_distances(px: np.ndarray, py: np.ndarray, own_w: np.ndarray, segments: np.ndarray,
-                     seen: np.ndarray, median: np.ndarray,
-                     scratch: np.ndarray | None = None) -> np.ndarray:
-    """D[c] = sum_i w[c, i] |z[c, i] - O| per landmark and robot (eq. 9), (L, C) [m].
-
-    px, py : (L, P) coordinates of the union of the robots' particles [m], robot by
-    robot; own_w : (L, P) each point's normalised particle weight in its own robot, 0 on
-    padding; segments : (L, C) flat index (into the (L, P) planes) of robot c's first
-    point in row l (the next robot's start where c has no points, up to L P);
-    seen : (L, C) which robots have points; median : (L, 2) the medians O [m];
-    scratch : optional (>= 2, >= L, P) float buffers. 0 where not seen.
-    """
-    d, t = scratch[:2, : px.shape[0]] if scratch is not None else np.empty((2,) + px.shape)
-    np.square(np.subtract(px, median[:, :1], out=d), out=d)
-    np.square(np.subtract(py, median[:, 1:], out=t), out=t)
-    np.sqrt(np.add(d, t, out=d), out=d)
-    flat = np.multiply(d, own_w, out=d).ravel()
-    if segments[-1, -1] >= flat.size:  # trailing robots without points: one zero more
-        flat = np.append(flat, 0.0)
-    sums = np.add.reduceat(flat, segments.ravel()).reshape(seen.shape)  # eq. 9
-    return np.where(seen, sums, 0.0)
-
-
-def inverse_distance_weights(distances: np.ndarray, seen: np.ndarray,
-                             floor: float) -> np.ndarray:
-    """W[c] = (1/D[c]) / sum_k (1/D[k]) over the robots that saw it (eqs. 11-14), (L, C).
-
-    distances : (L, C) D [m], guarded below by floor [m]; seen : (L, C) bool.
-    """
-    inv = np.where(seen, 1.0 / np.maximum(distances, floor), 0.0)
-    return inv / inv.sum(axis=1, keepdims=True)  # eqs. 13-14
 
 
 def _weighted_mean(px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:

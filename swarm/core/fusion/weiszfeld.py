@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.core.fusion.workspace import Workspace
-
 __all__ = ["COINCIDE", "weiszfeld"]
 
 COINCIDE = 1e-12  # [m] the kernel's (kernel_median.COINCIDE, tested equal), here without numba
@@ -28,22 +26,19 @@ def _plane(a: np.ndarray) -> np.ndarray:
 
 
 def weiszfeld(px: np.ndarray, py: np.ndarray, w: np.ndarray, start: np.ndarray,
-              tol: float, max_iter: int, newton: bool = True,
-              workspace: Workspace | None = None) -> tuple[np.ndarray, np.ndarray]:
+              tol: float, max_iter: int, newton: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Batched Weiszfeld-Vardi-Zhang iteration on prepared arrays (eqs. 6-7).
 
     px, py : (B, P) float64 coordinates [m], best centred near the medians;
     w : (B, P) float64 weights >= 0 (zeros = padding); start : (B, 2) [m];
     tol [m] : a set stops (and no longer changes) once its step is shorter;
     max_iter : cap (a set still moving then returns the Vardi-Zhang point of its best
-    evaluated iterate); newton : propose safeguarded Newton steps; workspace : accepted
-    for callers that share one with other steps, unused (the kernel needs no buffers).
+    evaluated iterate); newton : propose safeguarded Newton steps.
     Inputs are never modified.
     Returns (medians (B, 2) [m], iterations (B,) int64: evaluations per set).
     """
     from swarm.core.fusion.kernel_median import weiszfeld_sets  # noqa: PLC0415  lazy: numba ~0.4 s, at the first median
 
-    del workspace  # the compiled iteration works in registers, one set at a time
     start = _plane(start).reshape(-1, 2)
     return weiszfeld_sets(_plane(px), _plane(py), _plane(w), start, float(tol), int(max_iter),
                           bool(newton))
