@@ -160,3 +160,20 @@ def test_kernel_is_deterministic_bit_for_bit():
     b = observe_both(ps, truth, [0, 6, 2, 7, 4], 11)[0]
     for f in dataclasses.fields(a):
         assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pose_mean_equals_the_numpy_formula(seed):
+    """kernel.pose_mean against the weighted mean and circular mean written with numpy, on
+    headings around +-pi (where a plain mean of angles would be wrong) and uneven weights."""
+    from swarm.core import kernel
+
+    rng = np.random.default_rng(seed)
+    pose = np.column_stack([rng.normal(3, 2, 50), rng.normal(-1, 2, 50), np.pi + rng.normal(0, 0.3, 50)])
+    pose[:, 2] = (pose[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    w = rng.random(50)
+    w /= w.sum()
+    expected = [w @ pose[:, 0], w @ pose[:, 1], np.arctan2(w @ np.sin(pose[:, 2]), w @ np.cos(pose[:, 2]))]
+    got = kernel.pose_mean(w, pose)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+    assert abs(abs(got[2]) - np.pi) < 0.2  # the circular mean stays near +-pi

@@ -114,11 +114,10 @@ class FastSLAM2:
         return neff(self.state)
 
     def pose_estimate(self) -> np.ndarray:
-        """Weighted mean pose (3,): mean x, y; circular mean heading."""
-        w = self._w
-        p = self.state.pose
-        phi = np.arctan2(w @ np.sin(p[:, 2]), w @ np.cos(p[:, 2]))
-        return np.array([w @ p[:, 0], w @ p[:, 1], phi])
+        """Weighted mean pose (3,): mean x, y [m]; circular mean heading [rad] (``kernel.pose_mean``)."""
+        from swarm.core import kernel  # noqa: PLC0415  lazy: numba, as in fastslam2.predict
+
+        return kernel.pose_mean(self._w, self.state.pose)
 
     def local_map(self) -> LocalMap:
         """Landmark estimates of every mapped landmark (eq. 15) with mixture covariances."""

@@ -73,6 +73,21 @@ def predict_unicycle(pose, pose_cov, v, w, dt, Q):
 
 
 @njit(**JIT)
+def pose_mean(w, pose):
+    """Weighted mean pose (3,) of poses (N, 3) with weights w (N,) summing to 1: x = sum w x_i,
+    y = sum w y_i, heading = atan2(sum w sin phi_i, sum w cos phi_i) (circular mean)."""
+    x = y = s = c = 0.0
+    for i in range(pose.shape[0]):
+        x += w[i] * pose[i, 0]
+        y += w[i] * pose[i, 1]
+        s += w[i] * math.sin(pose[i, 2])
+        c += w[i] * math.cos(pose[i, 2])
+    out = np.empty(3)
+    out[0], out[1], out[2] = x, y, math.atan2(s, c)
+    return out
+
+
+@njit(**JIT)
 def _sample(xv, L, n, out):
     """out = xv + L n (3,) with the heading wrapped (multivariate_gauss.m); L Cholesky components."""
     l00, l10, l20, l11, l21, l22 = L

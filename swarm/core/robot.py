@@ -22,6 +22,7 @@ from swarm.core.feedback import ci_shift
 from swarm.core.filter import FastSLAM2
 from swarm.core.frame_graph import reexpress_map
 from swarm.core.frames import Frame
+from swarm.core.fusion.evidence import pair_medians
 from swarm.core.fusion.fuse import TRUST_RULES, Association, Prepared, fuse_prepared, prepare
 from swarm.core.fusion.trust import PeerTrust, TrustEvent, is_trusted
 from swarm.core.fusion.types import FusedMap, RobotMap
@@ -149,7 +150,10 @@ class RobotCore:
     def _fuse_trusted(self, due: FuseDue, prep: Prepared) -> dict[str, FusedMap]:
         """Update our peer trust from the round's maps, then fuse with the rules that take it."""
         own, peers = prep.split(self.cfg.robot)
-        for ev in self.trust.update(own if own is not None else due.own, peers, due.step):
+        evidence, tp = None, self.trust.params  # without our map in the round, our empty map joins the vote
+        if own is not None:
+            evidence = prep.once(("pair_medians", tp), lambda: pair_medians(prep.maps, tp, prep.stack(False)))
+        for ev in self.trust.update(own if own is not None else due.own, peers, due.step, evidence):
             self.recorder.trust_event(trust_change(ev))
         states = self.trust.states
         if own is None and not any(is_trusted(r, states) for r in peers):

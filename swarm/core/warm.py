@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from swarm.core import fastslam2
+from swarm.core import fastslam2, kernel
 from swarm.core.fusion.rules import RULES
 from swarm.core.fusion.types import RobotMap
 from swarm.core.fusion.weiszfeld import weiszfeld
@@ -25,7 +25,7 @@ from swarm.core.particles import draw_epoch, init_particles, stratified_indices
 
 def warm() -> float:
     """Call every kernel (both motion models' predict, an epoch with new and with mapped
-    landmarks, stratified resampling) on a few particles, the Weiszfeld kernel on two
+    landmarks, stratified resampling, the mean pose) on a few particles, the Weiszfeld kernel on two
     point sets and an MP round of two robots' maps (the stack and reweighting kernels);
     returns the seconds it took."""
     t0 = time.perf_counter()
@@ -37,6 +37,7 @@ def warm() -> float:
             ps = fastslam2.predict(ps, np.array([1.0, 0.01]), p.dt, motion, p.Q)
             ps = fastslam2.observe(ps, z, ids, 1, p.R, 1.0, draw_epoch(rng, p.particles))
     stratified_indices(np.full(4, 0.25), rng.random(4))
+    kernel.pose_mean(np.full(4, 0.25), np.zeros((4, 3)))
     px, py = rng.normal(size=(2, 2, 5))  # two sets of 5 points [m], the weighted mean as start
     weiszfeld(px, py, np.full((2, 5), 0.2), np.stack((px.mean(1), py.mean(1)), axis=1), 1e-4, 100)
     _warm_fusion(rng)

@@ -71,7 +71,8 @@ def write_tum(path: Path, t: np.ndarray, pose: np.ndarray) -> None:
     """TUM trajectory: ``t x y z qx qy qz qw`` per line; t (T,) [s], pose (T, 3) (z = 0)."""
     q = yaw_to_quaternion(pose[:, 2])
     rows = np.column_stack([t, pose[:, 0], pose[:, 1], np.zeros(len(t)), q])
-    np.savetxt(_parent(path), rows, fmt="%.6f")
+    line = " ".join(["%.6f"] * rows.shape[1]) + "\n"  # np.savetxt's bytes, one format call (2x faster)
+    _parent(path).write_text((line * len(rows)) % tuple(rows.ravel().tolist()))
 
 
 def write_map_csv(path: Path, ids: np.ndarray, xy: np.ndarray, extra: dict[str, np.ndarray] | None = None) -> None:

@@ -3,6 +3,7 @@
 They use only the local estimates z_c (eq. 15) and, for ``best``, the particle spread,
 never the particles themselves, so they cost a few array operations per round. Like
 the MP rules, a landmark seen by one robot keeps that robot's estimate (weight 1).
+Each takes an optional ``stack``: ``stack_maps(maps)`` made once for the round's rules.
 """
 from __future__ import annotations
 
@@ -15,22 +16,24 @@ from swarm.core.fusion.stack import Stack, fused_map, stack_maps
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 
 
-def mean(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+def mean(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
+         stack: Stack | None = None) -> FusedMap:
     """Plain average of the local estimates of the robots that saw each landmark.
 
     maps : the robots' RobotMaps; params unused. W[c] = 1/|C|, z = sum_c W[c] z_c.
     """
-    stack = stack_maps(maps, with_particles=False)
+    stack = stack_maps(maps, with_particles=False) if stack is None else stack
     return fused_map(stack, stack.seen / stack.seen.sum(axis=1, keepdims=True))
 
 
-def best(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+def best(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
+         stack: Stack | None = None) -> FusedMap:
     """The local estimate of the robot with the smallest particle spread per landmark.
 
     Spread = weighted RMS distance of a robot's particles to their mean [m] (unseen
     robots have infinite spread). Ties go to the first robot by name.
     """
-    stack = stack_maps(maps, with_particles=False)
+    stack = stack_maps(maps, with_particles=False) if stack is None else stack
     weights = np.zeros(stack.seen.shape)
     weights[np.arange(stack.ids.size), np.argmin(stack.spread, axis=1)] = 1.0
     return fused_map(stack, weights)
@@ -56,13 +59,14 @@ def local_median(stack: Stack, params: FusionParams) -> tuple[np.ndarray, np.nda
     return medians, weights, iterations
 
 
-def gm(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+def gm(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
+       stack: Stack | None = None) -> FusedMap:
     """Geometric median of the robots' local estimates (one point per robot, equal weights).
 
     The reported weights are the Weiszfeld weights at the solution (proportional to
     1 / distance to the median), so positions = sum_c W[c] z_c up to the tolerance.
     """
-    stack = stack_maps(maps, with_particles=False)
+    stack = stack_maps(maps, with_particles=False) if stack is None else stack
     medians, weights, iterations = local_median(stack, params)
     return fused_map(stack, weights, iterations, positions=medians)
 
@@ -114,7 +118,8 @@ def time_weights(stack: Stack, params: FusionParams) -> np.ndarray:
     return stack.seen / (sigma * sigma)
 
 
-def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
+           stack: Stack | None = None) -> FusedMap:
     """Ours: cut the robots that disagree with the majority, then trust early observations most.
 
     Per landmark, a robot is dropped when it is farther than params.k * s from the
@@ -130,6 +135,6 @@ def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> F
     disagreement adapts to the actual spread.  With two robots nothing is cut (both are
     equidistant from the centre).  Measurements that chose this: see the README.
     """
-    stack = stack_maps(maps, with_particles=False)
+    stack = stack_maps(maps, with_particles=False) if stack is None else stack
     w = robust_keep(stack, params) * time_weights(stack, params)
     return fused_map(stack, w / w.sum(axis=1, keepdims=True))

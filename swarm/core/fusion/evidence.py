@@ -11,7 +11,7 @@ from typing import Collection, Sequence
 import numpy as np
 
 from swarm.core.fusion.baselines import row_median
-from swarm.core.fusion.stack import stack_maps
+from swarm.core.fusion.stack import Stack, stack_maps
 from swarm.core.fusion.types import RobotMap, spread_covariances
 
 
@@ -105,14 +105,17 @@ def pair_distances(local: np.ndarray, cov: np.ndarray) -> np.ndarray:
         return np.where(det > 0, quad / det, 0.0)
 
 
-def pair_medians(maps: Sequence[RobotMap],
-                 params: TrustParams) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+Evidence = tuple[tuple[str, ...], np.ndarray, np.ndarray]  # pair_medians: (robots, medians, shared)
+
+
+def pair_medians(maps: Sequence[RobotMap], params: TrustParams, stack: Stack | None = None) -> Evidence:
     """Median d2 of every pair of robots over the landmarks both have.
 
-    maps : C RobotMaps (unique names). Returns (robots (C,) sorted names, medians (C, C)
-    [nan where a pair shares nothing; nan on the diagonal], shared (C, C) int64 counts).
+    maps : C RobotMaps (unique names); stack : ``stack_maps(maps)`` if already made. Returns
+    (robots (C,) sorted names, medians (C, C) [nan where a pair shares nothing; nan on the
+    diagonal], shared (C, C) int64 counts).
     """
-    stack = stack_maps(maps, with_particles=False)
+    stack = stack_maps(maps, with_particles=False) if stack is None else stack
     n_l, n_c = stack.seen.shape
     pair = stack.seen[:, :, None] & stack.seen[:, None, :]  # (L, C, C) both have l
     pair[:, np.arange(n_c), np.arange(n_c)] = False

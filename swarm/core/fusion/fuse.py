@@ -13,17 +13,20 @@ A round is two steps: ``prepare`` (order, drop empty maps, associate) and ``fuse
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Callable, Hashable, Mapping, Sequence, TypeVar
 
 import numpy as np
 
 from swarm.core.fusion.association import Association, associate, association_scores
 from swarm.core.fusion.rules import RULES, robust
+from swarm.core.fusion.stack import Stack, stack_maps
 from swarm.core.fusion.trust import TrustState
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 
+T = TypeVar("T")
 TRUST_RULES = ("robust",)  # the rules that take the fusing robot's peer trust
+PARTICLE_RULES = ("mp", "tmp")  # the rules that read the particles (the others: local estimates)
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,22 @@ class Prepared:
     maps: list[RobotMap]
     labels: dict | None
     scores: dict | None
+    _memo: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def once(self, key: Hashable, make: Callable[[], T]) -> T:
+        """``make()`` computed once for the round: every rule and every robot holding this round
+        (the in-process memo shares it) gets the same value. key names what make computes from
+        ``maps`` alone; the value is shared, so callers must not change it."""
+        if key not in self._memo:
+            self._memo[key] = make()
+        return self._memo[key]
+
+    def stack(self, with_particles: bool) -> Stack:
+        """``stack_maps(maps, with_particles)`` once for the round (one with particles serves the
+        rules that need none)."""
+        if ("stack", True) in self._memo:
+            return self._memo[("stack", True)]
+        return self.once(("stack", with_particles), lambda: stack_maps(self.maps, with_particles=with_particles))
 
     def split(self, robot: str) -> tuple[RobotMap | None, dict[str, RobotMap]]:
         """(``robot``'s map or None if it took no part, the other maps by robot name)."""
@@ -55,11 +74,26 @@ def fuse_prepared(p: Prepared, methods: Sequence[str], params: FusionParams,
                   trust: Mapping[str, TrustState] | None = None) -> dict[str, FusedMap]:
     """method -> FusedMap of a prepared round; ``trust`` (the fusing robot's peer states) goes to
     the rules of ``TRUST_RULES``, None = without trust."""
-    out = {}
+    if not methods:
+        return {}
+    out, stack = {}, p.stack(any(m in PARTICLE_RULES for m in methods))
     for m in methods:
-        fused = robust(p.maps, params, trust) if m in TRUST_RULES and trust is not None else RULES[m](p.maps, params)
+        if m in TRUST_RULES and trust is not None:
+            fused = _robust_once(p, params, trust, stack)
+        else:
+            fused = RULES[m](p.maps, params, stack=stack)
         out[m] = fused if p.labels is None else relabel_to_truth(fused, p.labels)
     return out
+
+
+def _robust_once(p: Prepared, params: FusionParams, trust: Mapping[str, TrustState], stack: Stack) -> FusedMap:
+    """``robust`` with trust, shared by the robots that judge the round's robots alike (the one
+    robot absent from ``trust``, the fuser, counts as trusted, as ``robust`` takes it)."""
+    judged = [trust.get(m.robot) for m in p.maps]
+    if judged.count(None) > 1:  # robust raises on it
+        return robust(p.maps, params, trust, stack=stack)
+    key = ("robust", params, tuple(TrustState.TRUSTED if j is None else j for j in judged))
+    return p.once(key, lambda: robust(p.maps, params, trust, stack=stack))
 
 
 def fuse_maps(own: RobotMap, peers: Mapping[str, RobotMap], methods: Sequence[str], params: FusionParams,

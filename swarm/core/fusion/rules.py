@@ -1,6 +1,8 @@
 """Fusion rules: MP-CSLAM and TMP-CSLAM (Wen et al. 2019), and the registry ``RULES``.
 
-Each rule is a pure function ``rule(maps, params) -> FusedMap``. Landmarks are
+Each rule is a pure function ``rule(maps, params, stack=None) -> FusedMap``; ``stack`` is the
+maps already stacked (``stack_maps(maps)``, with particles), so the rules of one round share
+one stack (the rules on local estimates take one without particles too). Landmarks are
 associated by id (see ``swarm.core.fusion.association`` for maps without common ids).
 A landmark seen by a single robot keeps that robot's local estimate with weight 1.
 
@@ -26,7 +28,7 @@ from swarm.core.fusion.stack import Stack, fused_map, stack_maps
 from swarm.core.fusion.trust import TrustState, admissible_maps, is_trusted
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 
-Rule = Callable[[Sequence[RobotMap], FusionParams], FusedMap]
+Rule = Callable[..., FusedMap]  # rule(maps, params, stack=None) -> FusedMap
 
 __all__ = ["FusionParams", "RULES", "Rule", "fuse", "mp", "tmp", "robust", "agrees_with_trusted",
            "mp_initial_weights", "tmp_initial_weights"]
@@ -110,22 +112,24 @@ def mposterior_weights(stack: Stack, initial: np.ndarray,
     return weights, iterations
 
 
-def mp(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+def mp(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
+       stack: Stack | None = None) -> FusedMap:
     """MP-CSLAM: uniform initial robot weights 1/|C| (eq. 10), R median reweightings.
 
     maps : the robots' RobotMaps. Returns the FusedMap, z = sum_c W[c] z_c (eq. 16).
     """
-    stack = stack_maps(maps)
+    stack = stack_maps(maps) if stack is None else stack
     weights, iterations = mposterior_weights(stack, mp_initial_weights(stack.seen), params)
     return fused_map(stack, weights, iterations)  # eqs. 15-16
 
 
-def tmp(maps: Sequence[RobotMap], params: FusionParams = FusionParams()) -> FusedMap:
+def tmp(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
+        stack: Stack | None = None) -> FusedMap:
     """TMP-CSLAM: initial weights softmax(-a t_c) (eqs. 17-19), then as ``mp``.
 
     maps : the robots' RobotMaps (``first_seen`` in steps); params.a per step.
     """
-    stack = stack_maps(maps)
+    stack = stack_maps(maps) if stack is None else stack
     initial = tmp_initial_weights(stack.seen, stack.first_seen, params.a)
     weights, iterations = mposterior_weights(stack, initial, params)
     return fused_map(stack, weights, iterations)  # eqs. 24-25
@@ -150,7 +154,7 @@ def agrees_with_trusted(stack: Stack, trusted: np.ndarray, keep: np.ndarray,
 
 
 def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
-           trust: Mapping[str, TrustState] | None = None) -> FusedMap:
+           trust: Mapping[str, TrustState] | None = None, stack: Stack | None = None) -> FusedMap:
     """Ours (``baselines.robust``), optionally restricted by peer trust.
 
     trust : robot -> TrustState, one robot's ``PeerTrust.states``; the one robot absent (the
@@ -162,8 +166,10 @@ def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
     are kept, and a value only they support never replaces the trusted robots'.
     """
     if trust is None:
-        return baselines.robust(maps, params)
-    stack = stack_maps(admissible_maps(maps, trust), with_particles=False)
+        return baselines.robust(maps, params, stack)
+    admitted = admissible_maps(maps, trust)
+    if stack is None or not _same_maps(admitted, maps):  # the round's stack holds every map as it is
+        stack = stack_maps(admitted, with_particles=False)
     trusted = np.array([is_trusted(r, trust) for r in stack.robots])
     inner = replace(stack, robots=tuple(np.array(stack.robots)[trusted]), seen=stack.seen[:, trusted],
                     local=stack.local[:, trusted], first_seen=stack.first_seen[:, trusted],
@@ -173,6 +179,12 @@ def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
     keep |= agrees_with_trusted(stack, trusted, keep, params)
     w = keep * time_weights(stack, params)
     return fused_map(stack, w / w.sum(axis=1, keepdims=True))
+
+
+def _same_maps(admitted: Sequence[RobotMap], maps: Sequence[RobotMap]) -> bool:
+    """True if ``admissible_maps`` let every map through unchanged (the very same objects)."""
+    ordered = sorted(maps, key=lambda m: m.robot)
+    return len(admitted) == len(ordered) and all(a is b for a, b in zip(admitted, ordered))
 
 
 RULES: dict[str, Rule] = {"mp": mp, "tmp": tmp, "mean": mean, "best": best, "gm": gm,

@@ -51,7 +51,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from swarm.core.fusion.evidence import TrustParams, Verdict, pair_medians, vote
+from swarm.core.fusion.evidence import Evidence, TrustParams, Verdict, pair_medians, vote
 from swarm.core.fusion.types import RobotMap
 
 __all__ = ["PeerTrust", "TrustEvent", "TrustParams", "TrustState", "Verdict", "admissible",
@@ -135,11 +135,13 @@ class PeerTrust:
         with the peers before fusing them, a peer missing there would be taken as trusted)."""
         return {p: r.state for p, r in sorted(self._peers.items())}
 
-    def update(self, own: RobotMap, peers: Mapping[str, RobotMap], step: int) -> list[TrustEvent]:
+    def update(self, own: RobotMap, peers: Mapping[str, RobotMap], step: int,
+               evidence: Evidence | None = None) -> list[TrustEvent]:
         """Judge every peer of this round from our map and theirs; the state changes made.
 
         own : our RobotMap (robot == self.robot); peers : peer name -> its latest RobotMap;
         step : the round's step (recorded in the events). Peers absent keep their state.
+        evidence : ``pair_medians([own, *peers], self.params)`` if the round already has it.
         """
         if (own.robot != self.robot or self.robot in peers
                 or any(name != m.robot for name, m in peers.items())):
@@ -148,7 +150,7 @@ class PeerTrust:
             self._peers.setdefault(name, _Record())
         voters = {p for p, r in self._peers.items() if r.state is TrustState.TRUSTED}
         maps = [own] + [peers[p] for p in sorted(peers)]
-        robots, medians, shared = pair_medians(maps, self.params)
+        robots, medians, shared = pair_medians(maps, self.params) if evidence is None else evidence
         events = []
         for peer in sorted(peers):
             r = self._peers[peer]
