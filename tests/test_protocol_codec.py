@@ -255,3 +255,18 @@ def test_unexpected_internal_errors_become_malformed(monkeypatch):
     with pytest.raises(ProtocolError) as err:
         decode(encode(SAMPLES[0]))
     assert err.value.reason == "malformed" and "RuntimeError" in str(err.value)
+
+
+@pytest.mark.parametrize("make", [lambda: samples()[0], map_summary])
+def test_a_message_is_validated_once_decoded_or_built(make, monkeypatch):
+    """model_validate must not call Message.__init__ and validate the whole message again (it did:
+    twice the cost of every decoded frame); building one directly still validates, once."""
+    msg = make()
+    calls = []
+    original = type(msg)._check
+    monkeypatch.setattr(type(msg), "_check", lambda self: calls.append(1) or original(self))
+    assert decode(encode(msg)) == msg and len(calls) == 1
+    type(msg)(**{k: getattr(msg, k) for k in type(msg).model_fields})
+    assert len(calls) == 2
+    with pytest.raises(ProtocolError):
+        type(msg)(**{**{k: getattr(msg, k) for k in type(msg).model_fields}, "step": -1})
