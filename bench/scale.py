@@ -13,8 +13,10 @@
     loopback for ``--window`` seconds each, n growing until a robot lags more than ``--limit``
     s: its status ``lag_s`` (frames received, not yet applied) or how far it is behind the
     realtime schedule (``wall_s - step * dt`` of the world: a starved world falls behind while
-    every robot keeps up with it, and status lag alone misses that); also the CPU the world
-    and the busiest robot used;
+    every robot keeps up with it, and status lag alone misses that), measured after every robot
+    has caught up with the world once (``start_catch_up_s``: robots load their compiled kernels
+    at the first frame and start a few seconds behind); also the CPU the world and the busiest
+    robot used;
     with ``--sites 2`` the robots are split over two sites, each behind its own
     ``cslam router`` (robots and world connect to their site's router only).
 Times are medians, wall and CPU of this process (CPU: what the work costs, wall: what it
@@ -151,11 +153,26 @@ def cpu_seconds(pids: list[int]) -> float:
     return total / tick
 
 
+def catch_up(c, sw, ids: list[str], within_s: float = 0.1, deadline_s: float = 300.0) -> float | None:
+    """Seconds until every robot is within ``within_s`` of the world's step, after the first frame
+    (robots load their compiled kernels then and catch up from behind); None past the deadline.
+    The window is measured after it: the target is the steady state, the start-up is its own figure."""
+    t0 = time.monotonic()
+    while time.monotonic() < t0 + deadline_s:
+        sw.check_alive()
+        world, robots = c.statuses(timeout=1.0)
+        if world is not None and set(robots) >= set(ids):
+            if max(world.step - st.step for st in robots.values()) * DT <= within_s:
+                return round(time.monotonic() - t0, 1)
+        time.sleep(0.5)
+    return None
+
+
 def realtime_run(n: int, window_s: float, sites: int, work: Path) -> dict:
     """One realtime run of n robots; lags over the window after every robot stepped."""
     from sim import designs
 
-    sc = designs.swarm(n, steps=int((window_s + 20) / DT))
+    sc = designs.swarm(n, steps=int((window_s + 120) / DT))  # room for the start and the catch-up
     path = work / f"swarm{n}.json"
     path.write_text(json.dumps(sc))
     ids = [r["id"] for r in sc["robots"]]
@@ -167,6 +184,7 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path) -> dict:
         sw.start()
         with HZ.Client(sw.world_ep, sw.swarm, open_deadline=600) as c:
             sw.wait_running(c, 1, timeout=600)
+            caught_up = catch_up(c, sw, ids)
             pids = {name: [node.proc.pid] for name, node in sw.nodes.items()}
             t0, cpu0 = time.monotonic(), {name: cpu_seconds(p) for name, p in pids.items()}
             while time.monotonic() < t0 + window_s:
@@ -186,6 +204,7 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path) -> dict:
     worst = max(lag, default=float("inf"))
     return {"robots": n, "sites": sites, "samples": len(behind), "lag_max_s": round(worst, 3),
             "lag_p95_s": round(float(np.percentile(lag, 95)), 3) if lag else None,
+            "start_catch_up_s": caught_up,
             "behind_schedule_max_s": round(max(behind, default=float("inf")), 3),
             "world_behind_max_s": round(max(world_lag, default=float("inf")), 3),
             "swarm_cpu_cores": round(sum(cores.values()), 2), "world_cpu_cores": round(cores["world"], 2),
@@ -219,12 +238,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--limit", type=float, default=0.5, help="(d) lag [s] that ends the sweep")
     args = ap.parse_args(argv)
     parts = args.parts.split(",")
-    if "epoch" in parts:
-        bench_epoch()
-    if "fusion" in parts:
-        bench_fusion()
-    if "wire" in parts:
-        bench_wire()
+    for name, part in (("epoch", bench_epoch), ("fusion", bench_fusion), ("wire", bench_wire)):
+        if name in parts:
+            part()
     if "realtime" in parts:
         bench_realtime([int(x) for x in args.counts.split(",")], args.window, args.sites, args.limit)
 
