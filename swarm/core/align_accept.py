@@ -13,9 +13,11 @@ deg, sharing fewer than half of its pairs with F1; n2 inliers, cost c2) satisfy 
 2. few conflicts: k1 <= ``conflict_fraction`` (0.3) x n1, k1 the near misses of
    ``swarm.core.align.count_conflicts`` (unmatched landmarks of both maps within
    ``coverage_m`` = 8 m of each other: both robots mapped the place and disagree);
-3. residual: chi2 = sum of the n fitted pairs' squared Mahalanobis residuals under the
-   inflated covariances S_a + R S_b R^T <= the chi-square quantile with 2n - 3 degrees of
-   freedom at ``residual_p`` (0.999; Wilson-Hilferty);
+3. residual over every landmark both robots mapped (``residual_test``): chi2 + gate x k1 <=
+   the chi-square quantile with 2 (n + k1) - 3 degrees of freedom at ``residual_p`` (0.999;
+   Wilson-Hilferty), chi2 = sum of the n fitted pairs' squared Mahalanobis residuals under the
+   inflated covariances S_a + R S_b R^T; each of the k1 near misses is a landmark pair the fit
+   leaves unmatched, so its residual is beyond the gate and counts at the gate (a lower bound);
 4. no ambiguity: n1 - n2 >= ``count_margin`` (1) and (c2' - c1) / 2 >= ``log_ratio`` (3:
    F1 is e^3 = 20 times likelier), c = sum over the candidates of min(d^2, gate) +
    conflict_cost per conflict (a truncated Gaussian log likelihood x -2), c2' = min(c2,
@@ -57,7 +59,7 @@ class AcceptParams:
 
     min_inliers: int = 8
     conflict_fraction: float = 0.3  # 0.5 let a turned square fit through (3 conflicts, 8 inliers): docs/alignment.md
-    residual_p: float = 0.999
+    residual_p: float = 0.999  # of chi2 + gate x conflicts at 2 (n + conflicts) - 3 dof: residual_test
     count_margin: int = 1
     log_ratio: float = 3.0
     rounds: int = 3
@@ -67,6 +69,17 @@ def chi2_quantile(p: float, dof: int) -> float:
     """Chi-square quantile (Wilson-Hilferty): k (1 - 2/(9k) + z_p sqrt(2/(9k)))^3."""
     k = float(dof)
     return k * (1.0 - 2.0 / (9.0 * k) + NormalDist().inv_cdf(p) * np.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+def residual_test(f: Fit, prm: AlignParams, acc: AcceptParams) -> tuple[float, float]:
+    """Rule 3 of the module doc for fit ``f``: (statistic, bound), both squared Mahalanobis units.
+
+    The n fitted pairs (d2 (n,)) and the k near misses (``count_conflicts``: landmarks both maps
+    hold there, left unmatched, so d2 > gate each) are n + k pairs of 2 residuals, 3 fitted.
+    """
+    n, k = f.pairs.shape[0], f.conflicts
+    statistic = f.chi2 + prm.gate_d2 * k  # sum d2 + gate k: a near miss counted at the gate
+    return statistic, chi2_quantile(acc.residual_p, 2 * (n + k) - 3)  # chi2_p(2 (n + k) - 3)
 
 
 def round_verdict(r: RoundAlignment, prm: AlignParams, acc: AcceptParams) -> tuple[Reject | None, float]:
@@ -82,7 +95,8 @@ def round_verdict(r: RoundAlignment, prm: AlignParams, acc: AcceptParams) -> tup
         return Reject.FEW_INLIERS, ratio
     if best.conflicts > acc.conflict_fraction * best.inliers:
         return Reject.CONFLICTS, ratio
-    if best.chi2 > chi2_quantile(acc.residual_p, 2 * best.pairs.shape[0] - 3):
+    statistic, bound = residual_test(best, prm, acc)
+    if statistic > bound:
         return Reject.RESIDUAL, ratio
     if best.inliers - n2 < acc.count_margin or ratio < acc.log_ratio:
         return Reject.AMBIGUOUS, ratio
