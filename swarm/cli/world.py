@@ -30,6 +30,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "for the scenario and seed, or the dataset) up to the furthest one and go on from there")
     p.add_argument("--resume-wait", type=float, default=WorldConfig.resume_wait_s,
                    help="--resume: seconds to wait for every live robot's status")
+    p.add_argument("--burst", type=float, default=WorldConfig.burst_s,
+                   help="paced runs: publish the frames of this many seconds of world time at once (robots "
+                        "wake a few times a second instead of every step; a frame leaves at most this late); "
+                        "0: every step on its own")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -42,10 +46,10 @@ def run(args) -> int:
 
     source = DatasetWorld(dataset_plan(args)) if args.dataset is not None else None
     sc = source.scenario if source is not None else scenario(args)
-    if min(args.wait_robots, args.step_timeout, args.linger, args.resume_wait) < 0:
-        raise UsageError("--wait-robots, --step-timeout, --linger and --resume-wait must be >= 0")
+    if min(args.wait_robots, args.step_timeout, args.linger, args.resume_wait, args.burst) < 0:
+        raise UsageError("--wait-robots, --step-timeout, --linger, --resume-wait and --burst must be >= 0")
     cfg = WorldConfig(sc, args.seed, args.swarm, parse_pace(args.pace), args.wait_robots,
-                      args.step_timeout, args.linger, args.resume, args.resume_wait, source)
+                      args.step_timeout, args.linger, args.resume, args.resume_wait, source, args.burst)
     quiet_zenoh()
     prepare_process()
     with open_session(options_from_args(args)) as session:

@@ -96,7 +96,11 @@ class WorldConfig:
     wait_robots_s : for every robot at the start; step_timeout_s : lockstep, for a step's
     StepDones; linger_s : serving truth and archive after the last step; resume_wait_s :
     ``resume``, for the live robots' statuses. source : a stepping source instead of
-    ``sim.world.World`` (``sim.dataset_world.DatasetWorld``), or None.
+    ``sim.world.World`` (``sim.dataset_world.DatasetWorld``), or None. burst_s : paced runs
+    publish the frames of burst_s [s] of world time together, each burst when its last step is
+    due (a frame at most burst_s late; 0: every step on its own): a robot then wakes ~10 times a
+    second instead of 40, and a frame costs it less (bench/scale.py: swarm-8 at realtime 0.55 ->
+    0.44 cores, the world 0.12 -> 0.08).
     """
 
     scenario: Scenario
@@ -109,3 +113,4 @@ class WorldConfig:
     resume: bool = False
     resume_wait_s: float = 10.0
     source: object | None = None
+    burst_s: float = 0.1

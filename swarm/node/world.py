@@ -2,10 +2,11 @@
 
 Frames go out on a reliable, blocking publisher per robot (never dropped, in order) and
 are kept in memory for the frame-archive queryable. Pace (``WorldConfig.pace``): ``factor``
-times realtime, or lockstep (step k+1 only after every live robot's StepDone(k)). Zenoh
-callbacks only enqueue typed events (``swarm.node.events``); the main loop steps, and two service threads answer queries
-(``swarm.node.world_queries``): one for status and truth, one for the archive and the
-truth log, so the world answers its status within a second whatever the archive does.
+times realtime (in bursts of ``burst_s`` of world time), or lockstep (step k+1 only after every
+live robot's StepDone(k)). Zenoh callbacks only enqueue typed events (``swarm.node.events``); the
+main loop steps, and two service threads answer queries (``swarm.node.world_queries``): one for
+status and truth, one for the archive and the truth log, so the world answers its status within a
+second whatever the archive does.
 Log lines go through ``swarm.node.log`` (whole lines; rejected messages rate-limited).
 
 A robot whose liveliness token goes (killed, or frozen past the lease) is no longer
@@ -157,28 +158,27 @@ class WorldNode(WorldQueries):
         """
         while self.world.step < self.cfg.scenario.steps and any(
                 len(self.archive[r]) < k for r, k in robot_steps.items() if r in self.archive):
-            self._advance(publish=False)
+            self._advance(None)
         for r, k in robot_steps.items():
             self.acked[r] = max(self.acked[r], k)
         self.resumed_from = self.world.step
         self._log(f"resumed: re-simulated {self.world.step} steps (robots at {robot_steps})")
 
-    def _advance(self, publish: bool) -> int:
-        """One world step: truth, CommGraph, frames into the archive (and out, if ``publish``).
-
-        A dataset source gives each robot a list of frames per step (possibly empty).
-        """
+    def _advance(self, out: list | None) -> int:
+        """One world step: truth and frames into the archive; its CommGraph and frames appended to
+        ``out`` as (publisher, payload) to send (None: archive only). Returns the step. A dataset
+        source gives each robot a list of frames per step (possibly empty)."""
         frames = self.world.advance()
         k = self.world.step
         self.traj[:, k] = [self.world.poses[r] for r in self.ids]
-        if publish and self.cfg.scenario.comm_range is not None:
-            self.graph_pub.put(encode(self._graph(k)))
+        if out is not None and self.cfg.scenario.comm_range is not None:
+            out.append((self.graph_pub, encode(self._graph(k))))
         for r in self.ids:
             for frame in frames[r] if isinstance(frames[r], list) else [frames[r]]:
                 payload = encode(SensorFrame.from_frame(frame))
                 self.archive[r].append(payload)
-                if publish:
-                    self.pubs[r].put(payload)
+                if out is not None:
+                    out.append((self.pubs[r], payload))
         return k
 
     def _behind(self) -> list[str]:
@@ -194,17 +194,26 @@ class WorldNode(WorldQueries):
         p, steps = self.cfg.scenario.params, self.cfg.scenario.steps
         k0 = self.world.step
         self.t_start = time.monotonic()
-        factor = self.cfg.pace.factor
+        factor, out = self.cfg.pace.factor, []
         t0 = self.t_start - (k0 * p.dt / factor if factor else 0.0)
+        burst = max(1, round(self.cfg.burst_s / p.dt)) if factor else 1  # steps per burst (world time)
         while not self.world.done() and not self.stop.is_set():
-            k = self._advance(publish=True)
+            k = self._advance(out)
             if factor is None:
+                self._put(out)
                 if not self._wait(lambda: not self._behind(), self.cfg.step_timeout_s):
                     self._log(f"step {k}: no StepDone from {self._behind()} "
                               f"after {self.cfg.step_timeout_s:g} s, going on")
-            else:
-                self._wait(lambda: False, t0 + k * p.dt / factor - time.monotonic())
+            elif (k - k0) % burst == 0 or self.world.done():  # step k is due at the end of step k - 1
+                self._wait(lambda: False, t0 + (k - 1) * p.dt / factor - time.monotonic())
+                self._put(out)  # the burst's first frames (burst - 1) steps late
         self._log(f"published {self.world.step} of {steps} steps in {time.monotonic() - t0:.2f} s")
+
+    def _put(self, out: list) -> None:
+        """Send the collected (publisher, payload) pairs in order, and forget them."""
+        for pub, payload in out:
+            pub.put(payload)
+        out.clear()
 
     def _wait(self, cond, timeout: float) -> bool:
         """Process events until ``cond()`` or ``timeout`` [s] (or stop); returns cond()."""
@@ -221,10 +230,7 @@ class WorldNode(WorldQueries):
         return True
 
     def _event(self, ev: WorldEvent) -> None:
-        if isinstance(ev, PeerToken):
-            self._token(ev)
-        else:
-            self._step_done(ev)
+        (self._token if isinstance(ev, PeerToken) else self._step_done)(ev)
 
     def _token(self, ev: PeerToken) -> None:
         """A robot of the run came (waited for again in lockstep) or went (no longer waited for)."""
@@ -246,5 +252,4 @@ class WorldNode(WorldQueries):
             self.acked[msg.robot] = max(self.acked[msg.robot], msg.step)
 
     def _log(self, text: str) -> None:
-        """One whole line on stderr (``swarm.node.log.log``)."""
-        log("cslam world", text)
+        log("cslam world", text)  # one whole line on stderr

@@ -1,0 +1,60 @@
+"""The paced world publishes its frames in bursts of ``--burst`` seconds of world time (a live world
+on loopback, one realtime robot, a second session timing the frames of r1 as they arrive): with
+--burst 0.2 the frames come 8 at a time (dt 0.025 s) about 0.2 s apart, every step once and in
+order; with --burst 0 one at a time."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from bench import harness as H
+from bench import harness_zenoh as HZ
+from protocol import keys
+from protocol.codec import decode
+from protocol.messages import SensorFrame
+from protocol.transport import ZenohOptions, open_session
+
+
+def bursts(arrivals: list[tuple[float, int]], gap_s: float = 0.0125) -> list[list[int]]:
+    """The steps of the frames, split where two arrivals are more than ``gap_s`` (dt / 2) apart."""
+    out: list[list[int]] = []
+    last = None
+    for t, step in arrivals:
+        if last is None or t - last > gap_s:
+            out.append([])
+        out[-1].append(step)
+        last = t
+    return out
+
+
+@pytest.mark.parametrize("burst_s, size", [(0.2, 8), (0.0, 1)])
+def test_frames_leave_in_bursts_of_world_time(tmp_path, burst_s, size):
+    sc = H.scenario_file(tmp_path / "one.json", "swarm-8", robots=1, steps=240)
+    sw = HZ.Swarm(tmp_path / "logs", str(sc), ["r1"], seed=3, pace="realtime", linger=1,
+                  world_args=["--burst", str(burst_s)])
+    arrivals: list[tuple[float, bytes]] = []
+    lock = threading.Lock()
+
+    def on_frame(sample) -> None:  # only keeps the time and the bytes
+        with lock:
+            arrivals.append((time.monotonic(), bytes(sample.payload.to_bytes())))
+    try:
+        sw.start()
+        with open_session(ZenohOptions(connect=(sw.world_ep,), multicast_scouting=False)) as s, \
+                s.declare_subscriber(keys.frames(sw.swarm, "r1"), on_frame):
+            H.poll(lambda: len(arrivals) >= 200, 60, "200 frames of r1", 0.1, sw.check_alive)
+        sw.check_alive()
+    finally:
+        sw.close()
+    with lock:
+        got = [(t, decode(b, SensorFrame).step) for t, b in arrivals]
+    steps = [k for _, k in got]
+    assert steps == list(range(steps[0], steps[0] + len(steps)))  # every step once, in order
+    groups = bursts(got)[1:-1]  # the first and last may be cut by the subscription
+    assert np.median([len(g) for g in groups]) == size, [len(g) for g in groups]
+    if size > 1:
+        starts = [t for t, k in got if any(k == g[0] for g in groups)]
+        assert 0.15 < float(np.median(np.diff(starts))) < 0.25  # one burst per 0.2 s of (real)time
