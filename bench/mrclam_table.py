@@ -1,7 +1,7 @@
 """The README's MRCLAM tables over seeds: landmark RMSE per method, heading and map rotation per robot.
 
     python bench/mrclam_table.py [--dataset DIR] [--seeds 1-10] [--duration SECONDS] [--jobs 2]
-                                 [--subsets] [--optimum]
+                                 [--subsets] [--optimum] [--feedback off|ci]
 
 Replays the run (default ../shared/data/mrclam/Dataset6, whole run) once per seed with all
 five robots and every fusion rule, in ``--jobs`` processes (spawn), and prints Markdown:
@@ -53,12 +53,14 @@ def end_heading_error_deg(est: np.ndarray, true: np.ndarray) -> float:
 
 
 def run_seed(job: tuple) -> dict:
-    """One replay (dataset, robots, t_end, seed): per-robot local figures and fused RMSE per method."""
-    from swarm.run.dataset import simulate_dataset  # in the worker (spawn)
+    """One replay (dataset, robots, t_end, seed, feedback): per-robot local figures and fused RMSE per method."""
+    from sim.dataset_plan import plan  # in the worker (spawn)
+    from swarm.core.feedback import Feedback
+    from swarm.run.dataset import replay_plan
 
-    folder, robots, t_end, seed = job
+    folder, robots, t_end, seed, feedback = job
     t0 = time.perf_counter()
-    res = simulate_dataset(folder, METHODS, robots=list(robots), t_end=t_end, seed=seed)
+    res = replay_plan(plan(folder, t_end=t_end, robots=list(robots)), METHODS, seed=seed, feedback=Feedback(feedback))
     truth = res.scenario.landmarks
     local = {}
     for rid, m in res.final_local.items():
@@ -171,10 +173,11 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--subsets", action="store_true", help="also r1-r2 and r1-r3 (more replays)")
     ap.add_argument("--optimum", action="store_true", help="also the GTSAM batch optimum (needs gtsam)")
+    ap.add_argument("--feedback", choices=("off", "ci"), default="off", help="the robots' --feedback")
     args = ap.parse_args()
     seeds = seeds_of(args.seeds)
     subsets = (FIVE,) + (SUBSETS if args.subsets else ())
-    jobs = [(args.dataset, s, args.duration, seed) for s in subsets for seed in seeds]
+    jobs = [(args.dataset, s, args.duration, seed, args.feedback) for s in subsets for seed in seeds]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         results = list(pool.map(run_seed, jobs))
@@ -186,7 +189,7 @@ def main() -> None:
         optimum = dataset_optimum(plan(args.dataset, t_end=args.duration))["optimum"]["landmark_rmse_m"]
     runs = [r for r in results if r["robots"] == FIVE]
     span = "whole run" if args.duration is None else f"first {args.duration:g} s"
-    print(f"MRCLAM {Path(args.dataset).name}, {span}, seeds {args.seeds}, 5 robots "
+    print(f"MRCLAM {Path(args.dataset).name}, {span}, seeds {args.seeds}, 5 robots, feedback {args.feedback} "
           f"({time.perf_counter() - t0:.0f} s)\n")
     print_methods(runs, optimum)
     print_robots(runs)
