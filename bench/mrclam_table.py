@@ -12,7 +12,8 @@ five robots and every fusion rule, in ``--jobs`` processes (spawn), and prints M
   same plan (computed once: it does not depend on the seed) and the seeds within 1.5x of it;
 * per robot: local RMSE, the heading error at the end of the run (filter pose estimate against
   ground truth at the last time both exist, degrees) and the map's rotation (best-fit rotation of
-  the local map onto the true landmarks, degrees), mean |.| and worst over seeds;
+  the local map onto the true landmarks, degrees), mean |.| and worst over seeds, and the median
+  NEES of the final local map (its mixture covariances against the truth; 2 if consistent);
 * per seed: the local and fused means and the largest |rotation| of any robot's map;
 * ``--subsets``: the fused RMSE of r1 sharing with r2, then r2-r3 (robot subsets; more replays).
 """
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core.geometry import wrap_angle
-from swarm.core.metrics import map_errors, nanmean, pose_rmse
+from swarm.core.metrics import map_errors, nanmean, nees, pose_rmse
 
 METHODS = ("mp", "tmp", "mean", "best", "gm", "robust")
 FIVE = ("r1", "r2", "r3", "r4", "r5")
@@ -67,7 +68,8 @@ def run_seed(job: tuple) -> dict:
         local[rid] = {"rmse": map_errors(m.ids, m.xy, truth)["landmark_rmse_m"],
                       "pose": pose_rmse(res.traj_est[rid], res.traj_true[rid]),
                       "heading": end_heading_error_deg(res.traj_est[rid], res.traj_true[rid]),
-                      "rotation": map_rotation_deg(m.ids, m.xy, truth)}
+                      "rotation": map_rotation_deg(m.ids, m.xy, truth),
+                      "nees": float(np.median(nees(m.ids, m.xy, m.cov, truth))) if len(m.ids) else float("nan")}
     fused = {meth: {rid: map_errors(f.ids, f.positions, truth)["landmark_rmse_m"] for rid, f in per.items()}
              for meth, per in res.final_fused.items()}
     return {"seed": seed, "robots": robots, "local": local, "fused": fused, "wall": time.perf_counter() - t0}
@@ -121,17 +123,18 @@ def print_methods(runs: list[dict], optimum: float | None) -> None:
 def print_robots(runs: list[dict]) -> None:
     """The per-robot table (local maps)."""
     print("| robot | local RMSE [m] mean (worst) | pose RMSE [m] mean | heading error at end [deg] mean abs "
-          "(worst) | map rotation [deg] mean abs (worst) | seeds rotated > 5 deg |")
-    print("| --- | --- | --- | --- | --- | --- |")
+          "(worst) | map rotation [deg] mean abs (worst) | seeds rotated > 5 deg | median NEES of the final map, "
+          "median over seeds |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for rid in sorted(runs[0]["local"]):
-        v = {k: np.array([r["local"][rid][k] for r in runs]) for k in ("rmse", "pose", "heading", "rotation")}
+        v = {k: np.array([r["local"][rid][k] for r in runs]) for k in ("rmse", "pose", "heading", "rotation", "nees")}
         if not np.isfinite(v["rmse"]).any():
-            print(f"| {rid} | no landmark | | | | |")
+            print(f"| {rid} | no landmark | | | | | |")
             continue
         h, rot = v["heading"], v["rotation"]
         print(f"| {rid} | {nanmean(v['rmse']):.3f} ({np.nanmax(v['rmse']):.3f}) | {nanmean(v['pose']):.3f} | "
               f"{nanmean(np.abs(h)):.1f} ({worst(h):+.1f}) | {nanmean(np.abs(rot)):.1f} "
-              f"({worst(rot):+.1f}) | {int(np.sum(np.abs(rot) > 5))}/{len(runs)} |")
+              f"({worst(rot):+.1f}) | {int(np.sum(np.abs(rot) > 5))}/{len(runs)} | {np.nanmedian(v['nees']):.0f} |")
     print()
 
 
