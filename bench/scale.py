@@ -1,7 +1,7 @@
 """Benchmark: how cslam scales (issue 16 item 4). Prints figures only.
 
     python bench/scale.py [--parts epoch,fusion,wire,realtime] [--window 60] [--counts 2,4,8,16]
-                          [--sites 1|2] [--limit 0.5]
+                          [--sites 1|2] [--limit 0.5] [--nice 0]
 
 (a) epoch: ms per FastSLAM 2.0 observation epoch (predict + observe incl. resampling) for
     N = 100, 300, 1000 particles and K = 2, 6, 12 observations, on the mature state of
@@ -16,9 +16,8 @@
     every robot keeps up with it, and status lag alone misses that), measured after every robot
     has caught up with the world once (``start_catch_up_s``: robots load their compiled kernels
     at the first frame and start a few seconds behind); also the CPU the world and the busiest
-    robot used;
-    with ``--sites 2`` the robots are split over two sites, each behind its own
-    ``cslam router`` (robots and world connect to their site's router only).
+    robot used; ``--nice N``: the robots run at N nice levels below the world;
+    ``--sites 2``: the robots on two sites, each behind its ``cslam router`` (world: site 0).
 Times are medians, wall and CPU of this process (CPU: what the work costs, wall: what it
 takes on a shared machine); every table says the load average while it was measured.
 """
@@ -168,7 +167,7 @@ def catch_up(c, sw, ids: list[str], within_s: float = 0.1, deadline_s: float = 3
     return None
 
 
-def realtime_run(n: int, window_s: float, sites: int, work: Path) -> dict:
+def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0) -> dict:
     """One realtime run of n robots; lags over the window after every robot stepped."""
     from sim import designs
 
@@ -177,7 +176,8 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path) -> dict:
     path.write_text(json.dumps(sc))
     ids = [r["id"] for r in sc["robots"]]
     cls = SiteSwarm if sites > 1 else HZ.Swarm
-    sw = cls(work / f"logs{n}", str(path), ids, pace="realtime", linger=2, world_args=["--wait-robots", "600"])
+    sw = cls(work / f"logs{n}", str(path), ids, pace="realtime", linger=2, world_args=["--wait-robots", "600"],
+             robot_args=["--nice", str(nice)])
     sw.sites = sites
     lag, behind, world_lag, loads = [], [], [], []
     try:
@@ -212,14 +212,14 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path) -> dict:
             "load_avg": round(float(np.mean(loads)), 1) if loads else None}
 
 
-def bench_realtime(counts: list[int], window_s: float, sites: int, limit_s: float) -> None:
+def bench_realtime(counts: list[int], window_s: float, sites: int, limit_s: float, nice: int) -> None:
     """(d) grow the swarm until a robot's lag passes ``limit_s``."""
     import tempfile
 
-    print(f"\n(d) realtime swarms, {window_s:g} s each, {sites} site(s), {load()} before")
+    print(f"\n(d) realtime swarms, {window_s:g} s each, {sites} site(s), robots --nice {nice}, {load()} before")
     work = Path(tempfile.mkdtemp(prefix="cslam-scale-"))
     for n in counts:
-        got = realtime_run(n, window_s, sites, work)
+        got = realtime_run(n, window_s, sites, work, nice)
         print(json.dumps(got), flush=True)
         if max(got["lag_max_s"], got["behind_schedule_max_s"]) > limit_s:
             print(f"    {n} robots: a robot lags more than {limit_s:g} s (its status lag_s, or behind the realtime "
@@ -236,13 +236,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--counts", default="2,4,6,8,12,16,24,32", help="(d) robot counts, in order")
     ap.add_argument("--sites", type=int, default=1, help="(d) sites, each behind its own router")
     ap.add_argument("--limit", type=float, default=0.5, help="(d) lag [s] that ends the sweep")
+    ap.add_argument("--nice", type=int, default=0, help="(d) the robots' --nice (the world keeps its priority)")
     args = ap.parse_args(argv)
     parts = args.parts.split(",")
     for name, part in (("epoch", bench_epoch), ("fusion", bench_fusion), ("wire", bench_wire)):
         if name in parts:
             part()
     if "realtime" in parts:
-        bench_realtime([int(x) for x in args.counts.split(",")], args.window, args.sites, args.limit)
+        bench_realtime([int(x) for x in args.counts.split(",")], args.window, args.sites, args.limit, args.nice)
 
 
 if __name__ == "__main__":

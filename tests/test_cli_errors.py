@@ -92,6 +92,7 @@ CASES = [
     (["simulate", "--fusion", ",", "--out", "{out}"], "names no method"),
     (["robot", "--id", "r1", "--fusion", ","], "names no method"),
     (["up", "--respawn", "-1", "--out", "{out}"], "--respawn"),
+    (["robot", "--id", "r1", "--nice", "-5"], "--nice must be 0..19"),
 ]
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import threading
 
@@ -83,6 +84,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="publish corrupted maps: offset:DX,DY, noise:SIGMA, drift:VX,VY [m/step] or "
                         "rotate:ANGLE,CX,CY [rad, m, m], optionally @FROM_STEP "
                         "(default: the scenario's faults)")
+    p.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="lower this robot's CPU priority by N nice levels, every thread: with many "
+                        "robots on few cores the world, the swarm's clock, then gets a core when its step is due")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -104,6 +108,8 @@ def config_from_args(args):
         raise UsageError("--publish-every must be >= 1")
     if args.resume and not args.state_dir:
         raise UsageError("--resume needs --state-dir")
+    if not 0 <= args.nice <= 19:
+        raise UsageError(f"--nice must be 0..19 (lower priority only), got {args.nice}")
     if min(args.checkpoint_every, args.peer_ttl, args.stall_timeout, args.wait_peers, args.world_timeout) < 0:
         raise UsageError("--checkpoint-every, --peer-ttl, --stall-timeout, --wait-peers and --world-timeout "
                          "must be >= 0")
@@ -123,11 +129,23 @@ def config_from_args(args):
                        map_wire=MapWire(args.map_wire))
 
 
+def lower_priority(n: int) -> None:
+    """Lower every thread of this process by ``n`` nice levels (at most to 19). On Linux nice is per
+    thread and a new thread inherits its creator's, so the threads started later follow; the ones
+    already there (numpy's BLAS worker) are set one by one."""
+    if n <= 0:
+        return
+    tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+    for tid in tids:
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + n))
+
+
 def run(args) -> int:
     """Open the session and run the robot until the world leaves after the last step."""
     from swarm.node.robot import RobotNode  # noqa: PLC0415  lazy: the robot node and its core, ~150 ms
 
     cfg = config_from_args(args)
+    lower_priority(args.nice)
     quiet_zenoh()
     prepare_process()
 
