@@ -124,6 +124,8 @@ def test_the_world_probe_over_zenoh(tmp_path):
             open_session(ZenohOptions(connect=(ep,), multicast_scouting=False)) as robot:
         token = world.liveliness().declare_token(keys.world_alive("tw"))
         poll(lambda: list(robot.info.peers_zid()), 10, "the link to the world session")
+        poll(lambda: any(r.ok is not None for r in robot.liveliness().get(keys.world_alive("tw"), timeout=1.0)),
+             10, "the world's token known at the robot")  # the link can come up before the token crosses it
         node = _lost_world_node(robot, stall_s=1.0)
         node.rejoin.check(1002.0, False, False, 0)
         event = node.control_q.get(timeout=5)
