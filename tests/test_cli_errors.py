@@ -93,6 +93,7 @@ CASES = [
     (["robot", "--id", "r1", "--fusion", ","], "names no method"),
     (["up", "--respawn", "-1", "--out", "{out}"], "--respawn"),
     (["robot", "--id", "r1", "--nice", "-5"], "--nice must be 0..19"),
+    (["up", "--robot-nice", "20", "--out", "{out}"], "--robot-nice must be 0..19"),
 ]
 
 

@@ -47,3 +47,29 @@ def test_every_robot_thread_runs_at_the_nice_value_asked(tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
+
+
+def test_up_starts_its_robots_at_robot_nice_and_the_world_at_ours(tmp_path):
+    """``cslam up --robot-nice 6``: every robot process runs 6 nice levels below us, the world not."""
+    import json
+
+    out = tmp_path / "up"
+    argv = [sys.executable, "-m", "swarm.cli.main", "up", "--scenario", "paper-square", "--steps", "400",
+            "--pace", "realtime", "--robot-nice", "6", "--fusion", "mp", "--no-plots", "--out", str(out)]
+    base = os.nice(0)
+    proc = subprocess.Popen(argv, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline, seen = time.monotonic() + 60, {}
+        while time.monotonic() < deadline and proc.poll() is None and len(seen) < 3:
+            try:
+                pids = json.loads((out / "run.json").read_text())["pids"]
+                seen = {name: set(thread_nice(pid).values()) for name, pid in pids.items()
+                        if len(thread_nice(pid)) >= 8}  # the node's threads are up
+            except (OSError, ValueError, KeyError):
+                pass
+            time.sleep(0.2)
+        assert seen == {"world": {base}, "r1": {min(base + 6, 19)}, "r2": {min(base + 6, 19)}}, seen
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
