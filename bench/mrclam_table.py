@@ -55,13 +55,12 @@ def end_heading_error_deg(est: np.ndarray, true: np.ndarray) -> float:
 
 def run_seed(job: tuple) -> dict:
     """One replay (dataset, robots, t_end, seed, feedback): per-robot local figures and fused RMSE per method."""
-    from sim.dataset_plan import plan  # in the worker (spawn)
-    from swarm.core.feedback import Feedback
-    from swarm.run.dataset import replay_plan
+    from swarm.core.feedback import Feedback  # in the worker (spawn)
+    from swarm.run.dataset import simulate_dataset
 
     folder, robots, t_end, seed, feedback = job
     t0 = time.perf_counter()
-    res = replay_plan(plan(folder, t_end=t_end, robots=list(robots)), METHODS, seed=seed, feedback=Feedback(feedback))
+    res = simulate_dataset(folder, METHODS, robots=list(robots), t_end=t_end, seed=seed, feedback=Feedback(feedback))
     truth = res.scenario.landmarks
     local = {}
     for rid, m in res.final_local.items():

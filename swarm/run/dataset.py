@@ -53,10 +53,12 @@ def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParam
 def simulate_dataset(folder: str | Path, methods: Sequence[str] = (), fusion: FusionParams = FusionParams(),
                      robots: Sequence[str] | None = None, t_end: float | None = None,
                      params: Params = MRCLAM_PARAMS, fuse_every_s: float = FUSE_EVERY_S, seed: int = 1,
-                     progress: Callable[[int], None] | None = None) -> RunResult:
+                     progress: Callable[[int], None] | None = None,
+                     feedback: Feedback = Feedback.OFF) -> RunResult:
     """Replay an MRCLAM run folder; dataset counts go to ``RunResult.extra["dataset"]``.
 
-    robots : subset of "r1".."r5" (default all); t_end : stop after this many seconds.
+    robots : subset of "r1".."r5" (default all); t_end : stop after this many seconds;
+    feedback : as ``replay_plan``.
     """
     p = plan(folder, t_end=t_end, fuse_every_s=fuse_every_s, robots=robots, params=params)
-    return replay_plan(p, methods, fusion, seed, progress)
+    return replay_plan(p, methods, fusion, seed, progress, feedback)
