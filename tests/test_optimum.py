@@ -193,3 +193,12 @@ def test_faulty_robots_are_left_out_and_the_metrics_blocks_are_map_errors():
     both = optimum_metrics(optimum_for_scenario(small_scenario(), SEED), sc.landmarks)
     solo = [b["landmark_rmse_m"] for b in both["optimum_solo"]["robots"].values()]
     assert len(solo) == 2 and both["optimum_solo"]["landmark_rmse_m"] == pytest.approx(np.mean(solo))
+
+
+def test_a_robot_alone_is_solved_where_cholesky_called_it_indeterminate():
+    """paper-square seed 11: r1's solo graph made iSAM2's Cholesky raise "indeterminate" at a
+    landmark it observed 92 times; the QR factorisation solves it, and the joint map beats it."""
+    sc = resolve("paper-square")
+    block = optimum_metrics(optimum_for_scenario(sc, 11), np.asarray(sc.landmarks))
+    assert set(block["optimum_solo"]["robots"]) == {"r1", "r2"}
+    assert block["optimum"]["landmark_rmse_m"] < block["optimum_solo"]["landmark_rmse_m"] < 2.0

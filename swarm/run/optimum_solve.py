@@ -60,6 +60,9 @@ class _Incremental:
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(options.relinearize_threshold)
         isam_params.relinearizeSkip = options.relinearize_skip
+        # QR, not iSAM2's default Cholesky: Cholesky called well-posed graphs indeterminate (a
+        # landmark of paper-square seeds 11, 13 and 18, robots alone, 90+ observations each)
+        isam_params.setFactorization("QR")
         self.isam = gtsam.ISAM2(isam_params)
         self.graph, self.new, self.values = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph(), gtsam.Values()
         self.data, self.params, self.options = data, params, options
