@@ -1,7 +1,7 @@
 """The README's MRCLAM tables over seeds: landmark RMSE per method, heading and map rotation per robot.
 
     python bench/mrclam_table.py [--dataset DIR] [--seeds 1-10] [--duration SECONDS] [--jobs 2]
-                                 [--subsets] [--optimum] [--feedback off|ci]
+                                 [--subsets] [--optimum] [--feedback off|ci|smooth]
 
 Replays the run (default ../shared/data/mrclam/Dataset6, whole run) once per seed with all
 five robots and every fusion rule, in ``--jobs`` processes (spawn), and prints Markdown:
@@ -175,7 +175,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--subsets", action="store_true", help="also r1-r2 and r1-r3 (more replays)")
     ap.add_argument("--optimum", action="store_true", help="also the GTSAM batch optimum (needs gtsam)")
-    ap.add_argument("--feedback", choices=("off", "ci"), default="off", help="the robots' --feedback")
+    ap.add_argument("--feedback", choices=("off", "ci", "smooth"), default="off", help="the robots' --feedback")
     args = ap.parse_args()
     seeds = seeds_of(args.seeds)
     subsets = (FIVE,) + (SUBSETS if args.subsets else ())

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from sim.scenario import load_scenario_file
 from swarm.core.feedback import ci_shift, honest_covariances
@@ -46,16 +47,17 @@ def test_honest_covariance_grows_with_first_observation_time():
     assert np.trace(honest_covariances(late, p)[0]) > 10 * np.trace(honest_covariances(early, p)[0])
 
 
-def test_feedback_changes_the_local_maps_and_up_lockstep_equals_simulate(tmp_path):
+@pytest.mark.parametrize("feedback", ["ci", "smooth"])
+def test_feedback_changes_the_local_maps_and_up_lockstep_equals_simulate(tmp_path, feedback):
     path = trio(tmp_path / "trio.json", 400)
     sc = load_scenario_file(path)
-    ref = simulate(sc, 5, ["mp", "robust"], feedback="ci")
+    ref = simulate(sc, 5, ["mp", "robust"], feedback=feedback)
     off = simulate(sc, 5, ["mp", "robust"])
     assert any(not np.array_equal(ref.final_local[r].xy, off.final_local[r].xy) for r in ref.final_local)
-    assert ref.extra["feedback"] == "ci" and off.extra["feedback"] == "off"
+    assert ref.extra["feedback"] == feedback and off.extra["feedback"] == "off"
     out = tmp_path / "up"
     proc = subprocess.run(CLI + ["up", "--scenario", str(path), "--seed", "5", "--pace", "lockstep", "--fusion",
-                                 "mp,robust", "--feedback", "ci", "--out", str(out), "--no-plots", "--no-progress",
+                                 "mp,robust", "--feedback", feedback, "--out", str(out), "--no-plots", "--no-progress",
                                  "--timeout", "120"], capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     got = np.load(out / "maps.npz")

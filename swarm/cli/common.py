@@ -62,7 +62,9 @@ def add_feedback_arg(p: argparse.ArgumentParser) -> None:
     """``--feedback``: whether robots fold the fused map back into their filters; ``--trust``:
     whether ``robust`` judges the peers."""
     p.add_argument("--feedback", choices=[f.value for f in Feedback], default=Feedback.OFF.value,
-                   help="fold each round's fused map back into the robots' filters by covariance intersection "
+                   help="fold each round's fused map back into the robots' filters: ci, by covariance "
+                        "intersection of the landmarks a peer also has; smooth, by smoothing the whole map and "
+                        "the pose along the robot's path with the peers' estimates as loop closures "
                         "(docs/design.md, feedback; off: the paper's rules, cooperation ends at the map)")
     p.add_argument("--trust", choices=("on", "off"), default="on",
                    help="robust fuses only what peers it trusts vouch for, judging each peer by its whole map "

@@ -32,6 +32,7 @@ class Feedback(str, Enum):
 
     OFF = "off"  # the paper's design: cooperation ends at the map
     CI = "ci"  # covariance intersection of the fused estimate (see the module docstring)
+    SMOOTH = "smooth"  # the peers' estimates corrected along the path (``swarm.core.smoothing``)
 
 
 def honest_covariances(m: RobotMap, params: FusionParams) -> np.ndarray:

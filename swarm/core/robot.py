@@ -18,10 +18,11 @@ import numpy as np
 
 from swarm.core.align_swarm import AlignConfig, SwarmAlignment
 from swarm.core.faults import FaultKind, active_fault, corrupt
-from swarm.core.feedback import ci_shift
+from swarm.core.feedback import Feedback, ci_shift
 from swarm.core.filter import FastSLAM2
 from swarm.core.frame_graph import reexpress_map
 from swarm.core.frames import Frame
+from swarm.core.geometry import wrap_angle
 from swarm.core.fusion.evidence import pair_medians
 from swarm.core.fusion.fuse import TRUST_RULES, Association, Prepared, fuse_prepared, prepare
 from swarm.core.fusion.trust import PeerTrust, TrustEvent, is_trusted
@@ -29,6 +30,7 @@ from swarm.core.fusion.types import FusedMap, RobotMap
 from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.peers import PeerMaps, Stamped
 from swarm.core.record import Recorder
+from swarm.core.smoothing import J, DriftTrack, smooth_shift
 from swarm.core.robot_types import CoreConfig, FuseDue, Fused, MapOut, Motion, fault_rng, filter_rng
 
 __all__ = ["CoreConfig", "FuseDue", "Fused", "MapOut", "Memo", "Motion", "Output", "RobotCore", "fault_rng",
@@ -37,6 +39,15 @@ __all__ = ["CoreConfig", "FuseDue", "Fused", "MapOut", "Memo", "Motion", "Output
 
 Output = MapOut | FuseDue
 Memo = dict  # (robot, step) inputs -> Fused maps: robots holding equal inputs share one fusion
+
+
+def corrected_poses(pose: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Poses (N, 3) moved by the correction g = (tx, ty, phi) of ``swarm.core.smoothing``:
+    x + (tx, ty) + phi J x, heading + phi."""
+    out = pose.copy()
+    out[:, :2] += g[:2] + g[2] * pose[:, :2] @ J.T  # x + t + phi J x
+    out[:, 2] = wrap_angle(pose[:, 2] + g[2])
+    return out
 
 
 class RobotCore:
@@ -54,6 +65,8 @@ class RobotCore:
         self.frames = 0  # frames applied
         self.association_scores: list[dict] = []
         self.feedback_shift_m = 0.0  # RMS shift of the last feedback [m]
+        self.drift = DriftTrack(cfg.schedule.frames, np.zeros((3, 3)), cfg.start, motion, cfg.params.Q) if (
+            cfg.feedback is Feedback.SMOOTH and cfg.fusing) else None  # the start is exact in its frame
         self.trust = PeerTrust(cfg.robot, cfg.trust) if cfg.uses_trust else None
         self.alignment = None if cfg.known_starts or not cfg.fusing else SwarmAlignment(
             cfg.robot, cfg.seed, AlignConfig(cfg.association is Association.ID, cfg.align_recheck_every))
@@ -69,7 +82,10 @@ class RobotCore:
         self.filter.step(frame)
         self.frames += 1
         n = self.frames
-        self.recorder.pose(n, self.filter.pose_estimate())
+        pose = self.filter.pose_estimate()
+        self.recorder.pose(n, pose)
+        if self.drift is not None:
+            self.drift.advance(frame, pose)
         out = self._rounds(n, frame.t)
         if not out and self.cfg.schedule.publishes_after(n):
             out.append(self._map_out(n, frame.t, self.filter.summary(self.cfg.robot), False))
@@ -166,12 +182,17 @@ class RobotCore:
         if method is None or method not in fused.maps:
             return
         maps = {r: m.map for r, m in inputs.items()} | {self.cfg.robot: due.own}
-        ids, shift = ci_shift(due.own, maps, fused.maps[method], self.cfg.fusion)
+        g_now = None
+        if self.drift is not None:
+            ids, shift, g_now = smooth_shift(due.own, maps, fused.maps[method], self.cfg.fusion, self.drift)
+        else:
+            ids, shift = ci_shift(due.own, maps, fused.maps[method], self.cfg.fusion)
         if len(ids):
             s = self.filter.state
             lm = s.lm_mean.copy()
             lm[:, ids] += shift[None]  # the same shift for every particle's estimate of the landmark
-            self.filter.state = dataclasses.replace(s, lm_mean=lm)
+            pose = s.pose if g_now is None else corrected_poses(s.pose, g_now)
+            self.filter.state = dataclasses.replace(s, lm_mean=lm, pose=pose)
             self.feedback_shift_m = float(np.sqrt(np.mean(np.sum(shift ** 2, axis=1))))
 
     def _record(self, due: FuseDue, inputs: Mapping, fused: Fused) -> None:
@@ -188,7 +209,8 @@ class RobotCore:
         return {"filter": self.filter.state_dict(), "frames": self.frames,
                 "recorder": self.recorder.state_dict(),
                 "trust": self.trust.state_dict() if self.trust is not None else None,
-                "alignment": self.alignment.state_dict() if self.alignment is not None else None}
+                "alignment": self.alignment.state_dict() if self.alignment is not None else None,
+                "drift": self.drift.state_dict() if self.drift is not None else None}
 
     def load_state_dict(self, d: dict) -> None:
         """Inverse of ``state_dict``."""
@@ -199,6 +221,8 @@ class RobotCore:
             self.trust.load_state_dict(d["trust"])
         if self.alignment is not None and d.get("alignment") is not None:
             self.alignment.load_state_dict(d["alignment"])
+        if self.drift is not None and d.get("drift") is not None:
+            self.drift.load_state_dict(d["drift"])
 
 
 def trust_change(ev: TrustEvent) -> dict:
