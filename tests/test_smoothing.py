@@ -151,3 +151,15 @@ def test_a_smoothing_core_goes_on_bit_for_bit_from_its_checkpoint():
     assert cores["r1"].drift.n == copy.drift.n == 2700
     assert np.array_equal(cores["r1"].drift.C, copy.drift.C)
     assert np.array_equal(cores["r1"].filter.state.lm_mean, copy.filter.state.lm_mean)
+
+
+def test_the_same_peer_estimates_a_second_time_move_nothing():
+    """A round does not count again what an earlier one used: after our map has moved by the
+    first shift, the same peer map and fused map move it (almost) nowhere."""
+    truth, _, own, peer = _drifted()
+    track, p = _track(1000, (1e-3, 1e-3, 1e-5)), FusionParams()
+    ids, shift, g_now = smooth_shift(own, {"r1": own, "r2": peer}, RULES["mp"]([own, peer], p), p, track)
+    moved = RobotMap("r1", own.weights, own.ids, own.positions + shift[:, None, :], own.covariances, own.first_seen)
+    again, shift2, pose2 = smooth_shift(moved, {"r1": moved, "r2": peer}, RULES["mp"]([moved, peer], p), p, track)
+    assert list(again) == list(ids)
+    assert np.abs(shift2).max() < 0.02 * np.abs(shift).max() and np.abs(pose2).max() < 0.02 * np.abs(g_now).max()

@@ -19,6 +19,8 @@ g_l = sum_j k(t_l, t_j) H_j^T alpha,  alpha = (H K H^T + R)^-1 y,
 moves it by H_l g_l, the ones no peer has seen included: a correction found where the swarm knows
 a landmark better (near another robot's start) spreads back along our path, as a smoother would.
 The robot's current pose moves by g(now) too, so new landmarks are mapped in the corrected frame.
+Rounds do not compound: each solves for the whole correction g of the map as it would be without
+the corrections A already applied (kept in ``DriftTrack``) and moves it by H (g - A).
 """
 from __future__ import annotations
 
@@ -71,6 +73,8 @@ class DriftTrack:
         self.motion, self.Q = motion, np.asarray(Q, float)
         self._pose = np.asarray(start, float)  # the estimated pose after frame n
         self._pending: list[tuple[Frame, np.ndarray]] = []
+        self.applied_now = np.zeros(3)  # correction A_now applied to the pose so far
+        self.applied: dict[int, np.ndarray] = {}  # landmark id -> correction A_l applied to it so far
 
     def advance(self, frame: Frame, pose: np.ndarray) -> None:
         """Frame ``frame`` was applied; ``pose`` (3,) is the estimate after it [m, m, rad]."""
@@ -96,6 +100,16 @@ class DriftTrack:
         self.n += len(frames)
         self._pose, self._pending = after[-1], []
 
+    def applied_to(self, ids: np.ndarray) -> np.ndarray:
+        """A_l (K, 3) of landmarks ``ids``: what has been applied to each; a landmark mapped since
+        the last correction inherited the pose's, A_now."""
+        return np.array([self.applied.get(int(i), self.applied_now) for i in ids]).reshape(-1, 3)
+
+    def commit(self, ids: np.ndarray, g: np.ndarray, g_now: np.ndarray) -> None:
+        """The corrections g (K, 3) of landmarks ``ids`` and g_now (3,) of the pose are now applied."""
+        self.applied.update({int(i): row for i, row in zip(ids, np.asarray(g, float).copy())})
+        self.applied_now = np.asarray(g_now, float).copy()
+
     def rows(self, steps: np.ndarray) -> np.ndarray:
         """Row of C in force at each step (K,): the last frame at or before it."""
         self.flush()
@@ -104,12 +118,16 @@ class DriftTrack:
     def state_dict(self) -> dict:
         """The arrays (for a checkpoint)."""
         self.flush()
-        return {"steps": self.steps.copy(), "C": self.C.copy(), "n": self.n, "pose": self._pose.copy()}
+        ids = np.array(sorted(self.applied), np.int64)
+        return {"steps": self.steps.copy(), "C": self.C.copy(), "n": self.n, "pose": self._pose.copy(),
+                "applied_now": self.applied_now.copy(), "applied_ids": ids, "applied": self.applied_to(ids)}
 
     def load_state_dict(self, d: dict) -> None:
         """Inverse of ``state_dict``."""
         self.steps, self.C, self.n = np.asarray(d["steps"]).copy(), np.asarray(d["C"]).copy(), int(d["n"])
         self._pose, self._pending = np.asarray(d["pose"], float), []
+        self.applied_now = np.asarray(d["applied_now"], float).copy()
+        self.applied = {int(i): np.asarray(r, float).copy() for i, r in zip(d["applied_ids"], d["applied"])}
 
 
 def peer_estimates(own: str, maps: dict[str, RobotMap], fused: FusedMap,
@@ -147,9 +165,14 @@ def _design(a: np.ndarray) -> np.ndarray:
 
 def smooth_shift(own: RobotMap, maps: dict[str, RobotMap], fused: FusedMap, params: FusionParams,
                  track: DriftTrack) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(ids (K,), shift (K, 2) [m], g_now (3,)): how far each landmark of ``own`` moves, and the
-    correction (tx, ty, phi) of the current pose (module docstring). Nothing moves (K = 0) when no
-    peer has an estimate of a landmark we mapped."""
+    """(ids (K,), shift (K, 2) [m], g_now (3,)): how far each landmark of ``own`` moves now, and the
+    correction (tx, ty, phi) of the current pose (module docstring); records them in ``track`` as
+    applied. Nothing moves (K = 0) when no peer has an estimate of a landmark we mapped.
+
+    The smoother sees the map as it would be without the corrections A applied in earlier rounds
+    (y_raw = y + H A) and moves it by the difference H (g - A): the same peers' estimates a second
+    time move nothing, so a round does not count again what an earlier one used.
+    """
     z, Z = peer_estimates(own.robot, maps, fused, params)
     rows = np.minimum(np.searchsorted(fused.ids, own.ids), max(len(fused.ids) - 1, 0))
     anchor = np.zeros(len(own.ids), bool)
@@ -159,9 +182,10 @@ def smooth_shift(own: RobotMap, maps: dict[str, RobotMap], fused: FusedMap, para
         return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(3)
     a = local_estimates(own)  # eq. 15
     A = spread_covariances(own) + np.asarray(own.covariances, float)
-    y = z[rows[anchor]] - a[anchor]  # y_j = z_j - a_j
-    R = Z[rows[anchor]] + A[anchor]  # R_j = Z_j + A_j
     H = _design(a)
+    before = track.applied_to(own.ids)  # A_l, (L, 3)
+    y = z[rows[anchor]] - a[anchor] + np.einsum("jab,jb->ja", H[anchor], before[anchor])  # y_raw = z - a + H A
+    R = Z[rows[anchor]] + A[anchor]  # R_j = Z_j + A_j
     Ha, n = H[anchor], int(anchor.sum())
     t = track.rows(own.first_seen)  # (flushes the track: C is complete up to now)
     ta = t[anchor]
@@ -171,5 +195,7 @@ def smooth_shift(own: RobotMap, maps: dict[str, RobotMap], fused: FusedMap, para
     alpha = np.linalg.solve(S, y.reshape(-1)).reshape(n, 2)  # (H K H^T + R)^-1 y
     HtA = np.einsum("jab,ja->jb", Ha, alpha)  # H_j^T alpha_j, (n, 3)
     g = np.einsum("ljab,jb->la", track.C[np.minimum(t[:, None], ta[None, :])], HtA)  # g_l, (L, 3)
-    g_now = track.C[np.minimum(track.n, ta)].transpose(0, 2, 1) @ HtA[..., None]  # k(now, t_j) H^T alpha
-    return own.ids.astype(np.int64), np.einsum("lab,lb->la", H, g), g_now.sum(axis=0)[:, 0]
+    g_now = (track.C[np.minimum(track.n, ta)].transpose(0, 2, 1) @ HtA[..., None]).sum(axis=0)[:, 0]
+    shift, pose_move = np.einsum("lab,lb->la", H, g - before), g_now - track.applied_now  # H (g - A)
+    track.commit(own.ids, g, g_now)
+    return own.ids.astype(np.int64), shift, pose_move
