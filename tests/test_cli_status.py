@@ -363,3 +363,13 @@ def test_cli_start_up_does_not_import_scipy_optimize():
             "assert not {'scipy.optimize', 'scipy.stats', 'numba'} & set(sys.modules), "
             "sorted(m for m in sys.modules if m.startswith('scipy'))")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=_env())
+
+
+def test_a_command_imports_only_its_own_module():
+    """``cslam simulate ...`` builds only simulate's parser: no Zenoh, no pydantic (~0.25 s of
+    every start); the full parser (``cslam --help``, an unknown command) still lists them all."""
+    code = ("import sys; from swarm.cli.main import COMMANDS, build_parser; build_parser('simulate'); "
+            "assert not {'zenoh', 'protocol.transport', 'pydantic', 'swarm.cli.status'} & set(sys.modules); "
+            "full = build_parser(); sub = next(a for a in full._actions if a.dest == 'command'); "
+            "assert list(sub.choices) == list(COMMANDS)")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=_env())

@@ -13,26 +13,31 @@ every command: cause ``BAD_INPUT`` -> 2, ``UNREACHABLE`` -> 1.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+from types import ModuleType
 
 from sim.mrclam import DatasetError
 from sim.scenario import ScenarioError
-from swarm.cli import experiment, robot, simulate, status, up, world
-from swarm.cli import certs, data, evaluate, record, replay, router, view
 from swarm.cli.errors import UsageError
 from swarm.report.files import OutputError
 
-COMMANDS = {"simulate": simulate, "experiment": experiment, "up": up, "status": status, "world": world,
-            "robot": robot, "certs": certs, "data": data, "record": record, "replay": replay,
-            "evaluate": evaluate, "view": view, "router": router}
+COMMANDS = ("simulate", "experiment", "up", "status", "world", "robot", "certs", "data", "record", "replay",
+            "evaluate", "view", "router")  # each is the module swarm.cli.<name>, imported when it is needed
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full ``cslam`` parser with every subcommand."""
+def command_module(name: str) -> ModuleType:
+    """The module of subcommand ``name`` (``swarm.cli.<name>``: ``add_parser`` and its ``run``)."""
+    return importlib.import_module(f"swarm.cli.{name}")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``cslam`` parser: every subcommand, or only ``only`` (a command's run imports just its
+    own module: ``cslam simulate`` never loads Zenoh, ``cslam status`` never loads the filter)."""
     parser = argparse.ArgumentParser(prog="cslam", description="Cooperative SLAM swarm (FastSLAM 2.0 + MP/TMP-CSLAM).")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, module in COMMANDS.items():
-        module.add_parser(sub)
+    for name in (only,) if only is not None else COMMANDS:
+        command_module(name).add_parser(sub)
     return parser
 
 
@@ -55,7 +60,9 @@ def transport_code(exc: BaseException) -> int | None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``cslam`` with ``argv``; returns the exit code."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    named = argv[0] if argv and argv[0] in COMMANDS else None  # else the full parser answers (help, errors)
+    args = build_parser(named).parse_args(argv)
     try:
         return int(args.run(args) or 0)
     except input_errors() as exc:
