@@ -163,3 +163,18 @@ def test_the_same_peer_estimates_a_second_time_move_nothing():
     again, shift2, pose2 = smooth_shift(moved, {"r1": moved, "r2": peer}, RULES["mp"]([moved, peer], p), p, track)
     assert list(again) == list(ids)
     assert np.abs(shift2).max() < 0.02 * np.abs(shift).max() and np.abs(pose2).max() < 0.02 * np.abs(g_now).max()
+
+
+def test_the_run_warns_where_smooth_measured_worse():
+    import dataclasses
+
+    from swarm.report.summary import build_metrics, feedback_warnings
+    from swarm.run.simulate import simulate
+
+    assert feedback_warnings("ci", False, True) == [] and feedback_warnings("smooth", True, False) == []
+    assert len(feedback_warnings("smooth", False, True)) == 2
+    sc = dataclasses.replace(load("paper-square", 120), known_starts=False)
+    m = build_metrics(simulate(sc, 1, ["mp"], feedback=Feedback.SMOOTH), 0.0)
+    assert [w for w in m["warnings"] if "unknown starts" in w] and not [w for w in m["warnings"] if "MRCLAM" in w]
+    plain = build_metrics(simulate(load("paper-square", 120), 1, ["mp"], feedback=Feedback.SMOOTH), 0.0)
+    assert not [w for w in plain["warnings"] if "--feedback" in w]
