@@ -2,6 +2,8 @@
 reckoning, the smoother on a map with a known drift, and the robot core's checkpoint."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,8 +16,10 @@ from swarm.core.frames import Frame
 from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.params import Params
 from swarm.core.robot import FuseDue, RobotCore, corrected_poses
-from swarm.core.smoothing import J, DriftTrack, control_jacobians, smooth_shift
+from swarm.core.drift import DriftTrack, control_jacobians
+from swarm.core.smoothing import J, smooth_shift
 from swarm.run.setup import scenario_core
+from swarm.run.simulate import simulate
 
 
 def _dead_reckon(pose: np.ndarray, u: np.ndarray, dt: float, wb: float) -> np.ndarray:
@@ -149,7 +153,7 @@ def test_a_smoothing_core_goes_on_bit_for_bit_from_its_checkpoint():
                     copy.fuse(o)
     assert max(shifts) > 0.1  # the robots met (2512) and the smoother moved their maps
     assert cores["r1"].drift.n == copy.drift.n == 2700
-    assert np.array_equal(cores["r1"].drift.C, copy.drift.C)
+    assert np.array_equal(cores["r1"].drift.C, copy.drift.C) and np.array_equal(cores["r1"].drift.hist, copy.drift.hist)
     assert np.array_equal(cores["r1"].filter.state.lm_mean, copy.filter.state.lm_mean)
 
 
@@ -166,15 +170,46 @@ def test_the_same_peer_estimates_a_second_time_move_nothing():
 
 
 def test_the_run_warns_where_smooth_measured_worse():
-    import dataclasses
-
     from swarm.report.summary import build_metrics, feedback_warnings
-    from swarm.run.simulate import simulate
+    from swarm.run.dataset import simulate_dataset
 
-    assert feedback_warnings("ci", False, True) == [] and feedback_warnings("smooth", True, False) == []
-    assert len(feedback_warnings("smooth", False, True)) == 2
-    sc = dataclasses.replace(load("paper-square", 120), known_starts=False)
-    m = build_metrics(simulate(sc, 1, ["mp"], feedback=Feedback.SMOOTH), 0.0)
-    assert [w for w in m["warnings"] if "unknown starts" in w] and not [w for w in m["warnings"] if "MRCLAM" in w]
+    assert feedback_warnings("ci", True) == [] and feedback_warnings("smooth", False) == []
+    slice_dir = Path(__file__).parent / "data" / "mrclam_slice"
+    m = build_metrics(simulate_dataset(slice_dir, ["mp"], t_end=20.0, feedback=Feedback.SMOOTH), 0.0)
+    assert [w for w in m["warnings"] if "MRCLAM" in w]
     plain = build_metrics(simulate(load("paper-square", 120), 1, ["mp"], feedback=Feedback.SMOOTH), 0.0)
     assert not [w for w in plain["warnings"] if "--feedback" in w]
+
+
+def _observing_track(seen: dict[int, list[int]], frames: int = 700) -> DriftTrack:
+    """A track of ``frames`` frames; landmark i observed at 10 m on the frames seen[i]."""
+    tr = DriftTrack(frames, np.zeros((3, 3)), np.zeros(3), UnicycleModel(), np.eye(2) * 1e-4)
+    for k in range(1, frames + 1):
+        ids = np.array([i for i, rows in seen.items() if k in rows], np.int64)
+        z = np.tile([10.0, 0.1], (len(ids), 1))
+        tr.advance(Frame("r1", k, k * 0.025, 0.025, np.array([1.0, 0.1]), len(ids) > 0, z, ids), np.zeros(3))
+    return tr
+
+
+def test_survival_counts_the_first_pass_only():
+    """Observed on frames 1-80, then again 600-640 (after a gap of more than GAP_FRAMES): the
+    share of the first pass's weight in bins >= s (bins of BIN_FRAMES = 40 frames)."""
+    tr = _observing_track({0: list(range(1, 81)) + list(range(600, 641))})
+    S = tr.survival(np.array([0, 5]), np.array([1, 300]))
+    assert np.allclose(S[0, :4], [1.0, 41 / 80, 1 / 80, 0.0]) and np.all(S[0, 3:] == 0)
+    assert np.all(S[1, :8] == 1.0) and np.all(S[1, 8:] == 0.0)  # never observed: all at its first step (300)
+
+
+def test_the_kernel_is_the_covariance_of_averaged_pose_errors():
+    """sum_s S_l(s) S_m(s) dC_s, with S from DriftTrack.survival, equals the covariance of the
+    landmarks' averaged errors sum_b w_lb g(b), g(b) = sum_{s <= b} dg_s, summed term by term
+    from their observation weights w (off by one bin, it would not)."""
+    tr = _observing_track({0: list(range(30, 200, 3)), 1: list(range(120, 260, 2))}, frames=400)
+    dC = tr.bin_increments()
+    nb = len(dC)
+    S = tr.survival(np.array([0, 1]), np.array([30, 120]))
+    w = tr.hist[:2, :nb] / tr.hist[:2, :nb].sum(axis=1, keepdims=True)
+    kernel = np.einsum("s,s,sxy->xy", S[0], S[1], dC)
+    direct = sum(w[0, b] * w[1, c] * dC[: min(b, c) + 1].sum(axis=0) for b in range(nb) for c in range(nb))
+    np.testing.assert_allclose(kernel, direct, rtol=1e-10, atol=1e-15)
+    assert nb == 11 and np.abs(kernel).max() > 0 and 0 < S[0, 3] < 1 and S[1, 2] == 1.0

@@ -21,6 +21,7 @@ from swarm.core.faults import FaultKind, active_fault, corrupt
 from swarm.core.feedback import Feedback, ci_shift
 from swarm.core.filter import FastSLAM2
 from swarm.core.frame_graph import reexpress_map
+from swarm.core.drift import DriftTrack
 from swarm.core.frames import Frame
 from swarm.core.geometry import wrap_angle
 from swarm.core.fusion.evidence import pair_medians
@@ -30,7 +31,7 @@ from swarm.core.fusion.types import FusedMap, RobotMap
 from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.peers import PeerMaps, Stamped
 from swarm.core.record import Recorder
-from swarm.core.smoothing import J, DriftTrack, smooth_shift
+from swarm.core.smoothing import J, smooth_shift
 from swarm.core.robot_types import CoreConfig, FuseDue, Fused, MapOut, Motion, fault_rng, filter_rng
 
 __all__ = ["CoreConfig", "FuseDue", "Fused", "MapOut", "Memo", "Motion", "Output", "RobotCore", "fault_rng",

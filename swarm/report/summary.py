@@ -161,21 +161,14 @@ def build_metrics(res: RunResult, wall_s: float, optimum: dict | None = None) ->
     out.update(alignment_metrics(res))
     out.update({"partial": False, "lost_robots": []})
     out.update(res.extra)
-    out["warnings"] = out.get("warnings", []) + feedback_warnings(out.get("feedback"), sc.known_starts,
-                                                                  "dataset" in res.extra)
+    out["warnings"] = out.get("warnings", []) + feedback_warnings(out.get("feedback"), "dataset" in res.extra)
     return out
 
 
-def feedback_warnings(feedback: str | None, known_starts: bool, dataset: bool) -> list[str]:
+def feedback_warnings(feedback: str | None, dataset: bool) -> list[str]:
     """Where ``--feedback smooth`` measured worse than the alternatives (README, "Feedback into the
-    filters"): with unknown starts, and on MRCLAM."""
-    if feedback != "smooth":
+    filters"): on MRCLAM."""
+    if feedback != "smooth" or not dataset:
         return []
-    out = []
-    if not known_starts:
-        out.append("--feedback smooth with unknown starts made the maps worse where measured (swarm-5, nn: "
-                   "fused 0.81 -> 1.05 m); --feedback off is better there")
-    if dataset:
-        out.append("--feedback smooth on MRCLAM measured worse than ci (fused 0.27-0.31 against 0.23 m); "
-                   "--feedback ci is better there")
-    return out
+    return ["--feedback smooth on MRCLAM measured worse than ci (fused 0.29-0.31 against 0.23 m over 10 "
+            "seeds of run 6); --feedback ci is better there"]
