@@ -26,6 +26,7 @@ from enum import Enum
 import numpy as np
 
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap, local_estimates, spread_covariances
+from swarm.core.gauss import inv2
 
 class Feedback(str, Enum):
     """Whether a robot folds the fused map back into its filter."""
@@ -41,25 +42,22 @@ def honest_covariances(m: RobotMap, params: FusionParams) -> np.ndarray:
     return spread_covariances(m) + np.asarray(m.covariances, float) + (sigma ** 2)[:, None, None] * np.eye(2)
 
 
-def _inv2(s: np.ndarray) -> np.ndarray:
-    """Inverses of (..., 2, 2) matrices in closed form: adj(S) / det(S)."""
-    a, b, c, d = s[..., 0, 0], s[..., 0, 1], s[..., 1, 0], s[..., 1, 1]
-    det = a * d - b * c
-    return np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2) / det[..., None, None]
-
-
-def fused_information(maps: dict[str, RobotMap], fused: FusedMap, params: FusionParams) -> np.ndarray:
-    """F^-1 = sum_c W_c A_c^-1 per fused landmark, (L, 2, 2) [1/m^2] (0 where no robot took part)."""
-    info = np.zeros((len(fused.ids), 2, 2))
+def weighted_information(maps: dict[str, RobotMap], fused: FusedMap, params: FusionParams,
+                         skip: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(F^-1 (L, 2, 2) [1/m^2], F^-1 z (L, 2) [1/m]) per fused landmark: sum_c W_c A_c^-1 and
+    sum_c W_c A_c^-1 a_c over the robots c that took part (all but ``skip``), W_c the rule's
+    robot weights, A_c the honest covariances and a_c the local estimates (eq. 15); 0 where none did."""
+    info, vec = np.zeros((len(fused.ids), 2, 2)), np.zeros((len(fused.ids), 2))
     for c, robot in enumerate(fused.robots):
         m = maps.get(robot)
-        if m is None or not len(m.ids):
+        if robot == skip or m is None or not len(m.ids):
             continue
-        rows = np.searchsorted(fused.ids, m.ids)
-        ok = (rows < len(fused.ids)) & (fused.ids[np.minimum(rows, len(fused.ids) - 1)] == m.ids)
-        w = fused.weights[rows[ok], c]
-        info[rows[ok]] += w[:, None, None] * _inv2(honest_covariances(m, params)[ok])
-    return info
+        rows = np.minimum(np.searchsorted(fused.ids, m.ids), len(fused.ids) - 1)
+        ok = fused.ids[rows] == m.ids
+        a_inv = fused.weights[rows[ok], c][:, None, None] * inv2(honest_covariances(m, params)[ok])  # W_c A_c^-1
+        info[rows[ok]] += a_inv
+        vec[rows[ok]] += (a_inv @ local_estimates(m)[ok][..., None])[..., 0]
+    return info, vec
 
 
 def ci_shift(own: RobotMap, maps: dict[str, RobotMap], fused: FusedMap,
@@ -75,13 +73,13 @@ def ci_shift(own: RobotMap, maps: dict[str, RobotMap], fused: FusedMap,
         return np.zeros(0, np.int64), np.zeros((0, 2))
     rows = np.searchsorted(fused.ids, own.ids[keep])
     a = local_estimates(own)[keep]  # eq. 15
-    a_info = _inv2(honest_covariances(own, params)[keep])  # A^-1
-    f_info = fused_information(maps, fused, params)[rows]  # F^-1
+    a_info = inv2(honest_covariances(own, params)[keep])  # A^-1
+    f_info = weighted_information(maps, fused, params)[0][rows]  # F^-1
     z = fused.positions[rows]
-    tr_a = np.trace(_inv2(a_info), axis1=1, axis2=2)  # tr A
-    tr_f = np.trace(_inv2(f_info), axis1=1, axis2=2)  # tr F
+    tr_a = np.trace(inv2(a_info), axis1=1, axis2=2)  # tr A
+    tr_f = np.trace(inv2(f_info), axis1=1, axis2=2)  # tr F
     w = (tr_f / (tr_a + tr_f))[:, None, None]  # fast CI: w = tr F / (tr A + tr F)
     p_info = w * a_info + (1 - w) * f_info  # P^-1 = w A^-1 + (1 - w) F^-1
     rhs = w * a_info @ a[..., None] + (1 - w) * f_info @ z[..., None]  # w A^-1 a + (1 - w) F^-1 z
-    m = (_inv2(p_info) @ rhs)[..., 0]  # m = P (w A^-1 a + (1 - w) F^-1 z)
+    m = (inv2(p_info) @ rhs)[..., 0]  # m = P (w A^-1 a + (1 - w) F^-1 z)
     return own.ids[keep].astype(np.int64), m - a

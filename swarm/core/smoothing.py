@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from swarm.core.drift import DriftTrack
-from swarm.core.feedback import honest_covariances
+from swarm.core.feedback import weighted_information
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap, local_estimates, spread_covariances
 from swarm.core.gauss import inv2
 
@@ -39,20 +39,9 @@ J = np.array([[0.0, -1.0], [1.0, 0.0]])  # a rotation by +90 degrees: d(R(phi) x
 def peer_estimates(own: str, maps: dict[str, RobotMap], fused: FusedMap,
                    params: FusionParams) -> tuple[np.ndarray, np.ndarray]:
     """(z (L, 2) [m], Z (L, 2, 2) [m^2]) per fused landmark: the peers' (all but ``own``)
-    information-weighted estimate z = Z sum_c W_c A_c^-1 a_c, Z = (sum_c W_c A_c^-1)^-1, with W_c
-    the rule's weights and A_c the honest covariances (``feedback.honest_covariances``); rows no
-    peer took part in are NaN."""
-    info, vec = np.zeros((len(fused.ids), 2, 2)), np.zeros((len(fused.ids), 2))
-    for c, robot in enumerate(fused.robots):
-        m = maps.get(robot)
-        if robot == own or m is None or not len(m.ids):
-            continue
-        rows = np.minimum(np.searchsorted(fused.ids, m.ids), len(fused.ids) - 1)
-        ok = fused.ids[rows] == m.ids
-        w = fused.weights[rows[ok], c][:, None, None]
-        a_inv = w * inv2(honest_covariances(m, params)[ok])  # W_c A_c^-1
-        info[rows[ok]] += a_inv
-        vec[rows[ok]] += (a_inv @ local_estimates(m)[ok][..., None])[..., 0]
+    information-weighted estimate z = Z sum_c W_c A_c^-1 a_c, Z = (sum_c W_c A_c^-1)^-1
+    (``feedback.weighted_information``); rows no peer took part in are NaN."""
+    info, vec = weighted_information(maps, fused, params, skip=own)
     has = info[:, 0, 0] > 0
     Z = np.full_like(info, np.nan)
     Z[has] = inv2(info[has])
