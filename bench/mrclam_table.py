@@ -11,7 +11,9 @@ five robots and every fusion rule, in ``--jobs`` processes (spawn), and prints M
   worst single robot's map of any seed; with ``--optimum`` also the GTSAM batch optimum of the
   same plan (computed once: it does not depend on the seed) and the seeds within 1.5x of it;
 * per robot: local RMSE, the heading error at the end of the run (filter pose estimate against
-  ground truth at the last time both exist, degrees) and the map's rotation (best-fit rotation of
+  ground truth at the last time both exist, degrees), the same at the robot's last landmark
+  measurement (run 6: r2 measures nothing after 849.8 s of its 888 s, and dead-reckons the rest)
+  and the map's rotation (best-fit rotation of
   the local map onto the true landmarks, degrees), mean |.| and worst over seeds, and the median
   NEES of the final local map (its mixture covariances against the truth; 2 if consistent);
 * per seed: the local and fused means and the largest |rotation| of any robot's map;
@@ -47,6 +49,12 @@ def map_rotation_deg(ids: np.ndarray, xy: np.ndarray, truth: np.ndarray) -> floa
     return float(np.degrees(np.arctan2(cross, np.sum(a * b))))
 
 
+def last_measured(frames) -> int:
+    """1 + the index of the last frame (of a robot's frames, one trajectory row each) with a landmark in view."""
+    seen = [i for i, f in enumerate(frames) if len(f.ids)]
+    return seen[-1] + 1 if seen else 0
+
+
 def end_heading_error_deg(est: np.ndarray, true: np.ndarray) -> float:
     """Heading error [deg] est - true at the last row (T, 3) where the ground truth is finite."""
     ok = np.flatnonzero(np.all(np.isfinite(true), axis=1))
@@ -56,17 +64,21 @@ def end_heading_error_deg(est: np.ndarray, true: np.ndarray) -> float:
 def run_seed(job: tuple) -> dict:
     """One replay (dataset, robots, t_end, seed, feedback): per-robot local figures and fused RMSE per method."""
     from swarm.core.feedback import Feedback  # in the worker (spawn)
-    from swarm.run.dataset import simulate_dataset
+    from sim.dataset_plan import plan
+    from swarm.run.dataset import replay_plan
 
     folder, robots, t_end, seed, feedback = job
     t0 = time.perf_counter()
-    res = simulate_dataset(folder, METHODS, robots=list(robots), t_end=t_end, seed=seed, feedback=Feedback(feedback))
+    p = plan(folder, t_end=t_end, robots=list(robots))
+    res = replay_plan(p, METHODS, seed=seed, feedback=Feedback(feedback))
     truth = res.scenario.landmarks
     local = {}
     for rid, m in res.final_local.items():
         local[rid] = {"rmse": map_errors(m.ids, m.xy, truth)["landmark_rmse_m"],
                       "pose": pose_rmse(res.traj_est[rid], res.traj_true[rid]),
                       "heading": end_heading_error_deg(res.traj_est[rid], res.traj_true[rid]),
+                      "heading_seen": end_heading_error_deg(*(x[:last_measured(p.frames[rid])] for x in
+                                                              (res.traj_est[rid], res.traj_true[rid]))),
                       "rotation": map_rotation_deg(m.ids, m.xy, truth),
                       "nees": float(np.median(nees(m.ids, m.xy, m.cov, truth))) if len(m.ids) else float("nan")}
     fused = {meth: {rid: map_errors(f.ids, f.positions, truth)["landmark_rmse_m"] for rid, f in per.items()}
@@ -122,17 +134,20 @@ def print_methods(runs: list[dict], optimum: float | None) -> None:
 def print_robots(runs: list[dict]) -> None:
     """The per-robot table (local maps)."""
     print("| robot | local RMSE [m] mean (worst) | pose RMSE [m] mean | heading error at end [deg] mean abs "
-          "(worst) | map rotation [deg] mean abs (worst) | seeds rotated > 5 deg | median NEES of the final map, "
+          "(worst) | at its last landmark measurement | map rotation [deg] mean abs (worst) | "
+          "seeds rotated > 5 deg | median NEES of the final map, "
           "median over seeds |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for rid in sorted(runs[0]["local"]):
-        v = {k: np.array([r["local"][rid][k] for r in runs]) for k in ("rmse", "pose", "heading", "rotation", "nees")}
+        keys = ("rmse", "pose", "heading", "heading_seen", "rotation", "nees")
+        v = {k: np.array([r["local"][rid][k] for r in runs]) for k in keys}
         if not np.isfinite(v["rmse"]).any():
-            print(f"| {rid} | no landmark | | | | | |")
+            print(f"| {rid} | no landmark | | | | | | |")
             continue
-        h, rot = v["heading"], v["rotation"]
+        h, hs, rot = v["heading"], v["heading_seen"], v["rotation"]
         print(f"| {rid} | {nanmean(v['rmse']):.3f} ({np.nanmax(v['rmse']):.3f}) | {nanmean(v['pose']):.3f} | "
-              f"{nanmean(np.abs(h)):.1f} ({worst(h):+.1f}) | {nanmean(np.abs(rot)):.1f} "
+              f"{nanmean(np.abs(h)):.1f} ({worst(h):+.1f}) | {nanmean(np.abs(hs)):.1f} ({worst(hs):+.1f}) | "
+              f"{nanmean(np.abs(rot)):.1f} "
               f"({worst(rot):+.1f}) | {int(np.sum(np.abs(rot) > 5))}/{len(runs)} | {np.nanmedian(v['nees']):.0f} |")
     print()
 
