@@ -117,7 +117,7 @@ def write_experiment(out: Path, scenario, methods: list[str], records: list[dict
     table = method_table(records, methods)
     with_post = [m for m in methods if any(np.isfinite(r.get(f"{m}.post", np.nan)) for r in records)]
     pairs = paired(records, with_post, "post") + paired(records, methods, "rmse")
-    fused = [m for m in methods if m not in ("fastslam2", "optimum", "optimum_solo")]  # the fusion rules
+    fused = [m for m in methods if m not in ("fastslam2", "optimum", "optimum_solo", "optimum_anchored")]  # the rules
     factors = fault_factors(records, fused) if scenario.faults else None
     write_csv(out / "records.csv", records)
     write_csv(out / "table.csv", table)

@@ -7,7 +7,8 @@ from swarm.core.metrics import first_seen_trend, landmark_errors, map_errors, na
 from swarm.core.motion import UnicycleModel
 from swarm.report.alignment import alignment_metrics
 from swarm.report.trust import trust_metrics
-from swarm.run.optimum import DATASET_OPTIONS, optimum_for_scenario, optimum_from_frames, optimum_metrics
+from swarm.run.optimum import (DATASET_OPTIONS, anchored_for_scenario, optimum_anchored, optimum_for_scenario,
+                               optimum_from_frames, optimum_metrics, per_robot_block)
 from swarm.run.simulate import RunResult
 
 
@@ -92,15 +93,23 @@ def robot_weights(res: RunResult) -> dict:
 
 
 def scenario_optimum(sc, seed: int) -> dict:
-    """The ``optimum`` / ``optimum_solo`` method blocks of a simulated run (GTSAM; seconds of CPU)."""
-    return optimum_metrics(optimum_for_scenario(sc, seed), sc.landmarks)
+    """The ``optimum`` / ``optimum_solo`` method blocks of a simulated run (GTSAM; seconds of CPU),
+    and with unknown starts ``optimum_anchored`` (one solve per robot)."""
+    blocks = optimum_metrics(optimum_for_scenario(sc, seed), sc.landmarks)
+    if not sc.known_starts:
+        blocks["optimum_anchored"] = per_robot_block(anchored_for_scenario(sc, seed), sc.landmarks)
+    return blocks
 
 
 def dataset_optimum(p) -> dict:
-    """The ``optimum`` / ``optimum_solo`` blocks of a dataset plan (``sim.dataset_plan.DatasetPlan``)."""
+    """The ``optimum`` / ``optimum_solo`` (/ ``optimum_anchored``) blocks of a dataset plan
+    (``sim.dataset_plan.DatasetPlan``)."""
     starts = {r.id: r.start for r in p.scenario.robots}
-    maps = optimum_from_frames(p.frames, starts, p.scenario.params, UnicycleModel(), DATASET_OPTIONS)
-    return optimum_metrics(maps, p.scenario.landmarks)
+    args = (p.frames, starts, p.scenario.params, UnicycleModel(), DATASET_OPTIONS)
+    blocks = optimum_metrics(optimum_from_frames(*args), p.scenario.landmarks)
+    if not p.scenario.known_starts:
+        blocks["optimum_anchored"] = per_robot_block(optimum_anchored(*args), p.scenario.landmarks)
+    return blocks
 
 
 def _fused_with(res: RunResult, rid: str) -> set[str]:

@@ -8,6 +8,7 @@ optimum does not need), the unicycle model and the dataset filter noise ``MRCLAM
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -74,6 +75,39 @@ def optimum_from_frames(frames: Mapping[str, Sequence[Frame]], starts: Mapping[s
     return {"optimum": joint, "optimum_solo": solo}
 
 
+def linked_robots(frames: Mapping[str, Sequence[Frame]], anchor: str, min_shared: int = 2) -> list[str]:
+    """The robots (in ``frames`` order) joined to ``anchor`` through pairs that observed at least
+    ``min_shared`` common landmark ids (two points fix a rigid 2-D transform)."""
+    seen = {r: {int(j) for f in fs for j in f.ids} for r, fs in frames.items()}
+    linked, todo = {anchor}, [anchor]
+    while todo:
+        a = todo.pop()
+        for b in seen:
+            if b not in linked and len(seen[a] & seen[b]) >= min_shared:
+                linked.add(b)
+                todo.append(b)
+    return [r for r in frames if r in linked]
+
+
+def optimum_anchored(frames: Mapping[str, Sequence[Frame]], starts: Mapping[str, np.ndarray],
+                     params: Params, motion: MotionModel, options: SolveOptions = SolveOptions()) -> dict:
+    """Unknown starts' floor: {robot: BatchResult with only that robot's start known}.
+
+    The batch MAP in the frame of ``robot``'s true start, as ``--unknown-starts`` evaluates that
+    robot's fused map: its graph holds the robots ``linked_robots`` to it (a robot sharing fewer
+    landmarks has no frame the data can fix, and its free start would sit at its true value), whose
+    starts are free (``SolveOptions.anchor``; the solver starts from the true starts, which chooses
+    the basin, not the optimum). frames, starts : as ``optimum_from_frames``. No marginal
+    covariances (``cov`` is None).
+    """
+    free = dataclasses.replace(options, marginals=False)
+    out = {}
+    for anchor in frames:
+        tracks = [RobotTrack(r, np.asarray(starts[r], float), list(frames[r])) for r in linked_robots(frames, anchor)]
+        out[anchor] = batch_map(tracks, params, motion, dataclasses.replace(free, anchor=anchor))
+    return out
+
+
 def optimum_for_scenario(scenario: Scenario, seed: int, robots: Sequence[str] | None = None,
                          options: SolveOptions = SolveOptions()) -> dict:
     """The batch optimum of simulated run (scenario, seed) over its honest robots (of ``robots``)."""
@@ -82,6 +116,14 @@ def optimum_for_scenario(scenario: Scenario, seed: int, robots: Sequence[str] | 
     starts = {r.id: r.start for r in scenario.robots}
     return optimum_from_frames({r: frames[r] for r in keep}, starts, scenario.params,
                                BicycleModel(scenario.params.wheelbase), options)
+
+
+def anchored_for_scenario(scenario: Scenario, seed: int, options: SolveOptions = SolveOptions()) -> dict:
+    """``optimum_anchored`` of simulated run (scenario, seed) over its honest robots: robot -> BatchResult."""
+    frames, _ = scenario_frames(scenario, seed)
+    starts = {r.id: r.start for r in scenario.robots}
+    return optimum_anchored({r: frames[r] for r in honest_robots(scenario)}, starts, scenario.params,
+                            BicycleModel(scenario.params.wheelbase), options)
 
 
 def dataset_frames(folder: str | Path, robots: Sequence[str] | None = None, t_end: float | None = None):
@@ -115,6 +157,11 @@ def optimum_metrics(maps: dict, truth: np.ndarray) -> dict:
     "optimum": the joint map's errors; "optimum_solo": the errors averaged over robots (as the
     "fastslam2" block averages the local maps), with each robot's own block under "robots".
     """
-    solo = {r: _block(m, truth) for r, m in maps["optimum_solo"].items()}
-    mean = {key: nanmean([b[key] for b in solo.values()]) for key in METRIC_KEYS}
-    return {"optimum": _block(maps["optimum"], truth), "optimum_solo": {**mean, "robots": solo}}
+    return {"optimum": _block(maps["optimum"], truth), "optimum_solo": per_robot_block(maps["optimum_solo"], truth)}
+
+
+def per_robot_block(per: Mapping[str, BatchResult], truth: np.ndarray) -> dict:
+    """The errors of robot -> BatchResult averaged over robots, each robot's own block under "robots"
+    (``optimum_solo``; ``optimum_anchored``, the floor of fused maps with unknown starts)."""
+    blocks = {r: _block(m, truth) for r, m in per.items()}
+    return {**{key: nanmean([b[key] for b in blocks.values()]) for key in METRIC_KEYS}, "robots": blocks}

@@ -17,6 +17,7 @@ from swarm.core.motion import MotionModel
 from swarm.core.optimum import ODOMETRY_FLOOR, RobotData, RobotTrack, robot_data
 
 START_SIGMA = (1e-3, 1e-3, 1e-3)  # prior on each start pose [m, m, rad]: the filters know it
+FREE_START_SIGMA = (1e3, 1e3, 1e2)  # unknown starts: far too loose to matter beside the data
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,9 @@ class SolveOptions:
     """Graph and solver settings.
 
     start_sigma : (3,) prior sigmas on the start poses [m, m, rad].
+    anchor : None (known starts: every robot's start has the ``start_sigma`` prior) or the one
+        robot whose start is known (unknown starts, as ``--unknown-starts`` evaluates a robot's
+        fused map through its own true start); the others' starts get ``FREE_START_SIGMA``.
     odometry_floor : (3,) sigmas [m, m, rad] added to every odometry factor (a one-step
         interval's covariance has rank 2).
     huber_k : None for the Gaussian MAP; else a Huber kernel with this threshold [whitened
@@ -36,6 +40,7 @@ class SolveOptions:
     """
 
     start_sigma: tuple[float, float, float] = START_SIGMA
+    anchor: str | None = None
     odometry_floor: tuple[float, float, float] = ODOMETRY_FLOOR
     huber_k: float | None = None
     isam_batch: int = 50
@@ -73,14 +78,17 @@ def keyframe_factors(data: RobotData, k: int, sigma_r: float, sigma_b: float,
                      options: SolveOptions = SolveOptions()) -> tuple[list, list]:
     """(pose factors, range-bearing factors) that keyframe k of ``data`` brings.
 
-    k = 0: a PriorFactorPose2 on the start; k > 0: the BetweenFactorPose2 from k - 1 with the
-    tangent-space covariance.  One BearingRangeFactor2D per observation, noise (sigma_b, sigma_r).
+    k = 0: a PriorFactorPose2 on the start (loose for a robot other than ``options.anchor``);
+    k > 0: the BetweenFactorPose2 from k - 1 with the tangent-space covariance.  One
+    BearingRangeFactor2D per observation, noise (sigma_b, sigma_r).
     """
     import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
     key = pose_key(data.index, k)
     if k == 0:
-        noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(options.start_sigma, float))
+        known = options.anchor in (None, data.track.robot)
+        sigma = options.start_sigma if known else FREE_START_SIGMA
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigma, float))
         pose = [gtsam.PriorFactorPose2(key, pose2(data.track.start), noise)]
     else:
         noise = gtsam.noiseModel.Gaussian.Covariance(data.odometry.cov[k - 1])
