@@ -33,3 +33,17 @@ def test_experiment_cli_on_byzantine(tmp_path):
     for name in ("table.md", "table.csv", "paired.csv", "records.csv", "experiment.png"):
         assert (out / name).stat().st_size > 0
     assert "| robust |" in (out / "table.md").read_text()
+
+
+def test_the_ratio_column_reads_unknown_starts_against_their_own_floor():
+    from swarm.report.experiment import markdown, method_table
+
+    loop = {"median_nees": 9.0, "pose_rmse": 0.3, "table1_rho": 0.5}
+    known = [{"seed": s, "mp.rmse": 0.4 + 0.01 * s, "optimum.rmse": 0.1, **loop} for s in range(3)]
+    unknown = [dict(r, **{"optimum_anchored.rmse": 0.2}) for r in known]
+    (row,) = method_table(known, ["mp"])
+    assert row["floor"] == "optimum" and row["x_optimum"] == np.mean([4.0, 4.1, 4.2])
+    (row,) = method_table(unknown, ["mp"])
+    assert row["floor"] == "optimum_anchored" and row["x_optimum"] == np.mean([2.0, 2.05, 2.1])
+    assert "RMSE / optimum_anchored" in markdown("s", [row], [], None, unknown)
+    assert "x_optimum" not in method_table([{"seed": 1, "mp.rmse": 0.4}], ["mp"])[0]

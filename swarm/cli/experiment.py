@@ -69,7 +69,8 @@ def run(args) -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     records = _collect(sc, methods, seeds, args.jobs, args.progress, args.optimum,
                        (args.feedback, args.trust == "on"))
-    reference = ["optimum", "optimum_solo"] if args.optimum else []
+    floors = ["optimum", "optimum_solo"] + ([] if sc.known_starts else ["optimum_anchored"])
+    reference = floors if args.optimum else []
     summary = write_experiment(Path(out), sc, ["fastslam2"] + methods + reference, records)
     print(summary)
     return 0

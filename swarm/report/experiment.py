@@ -9,19 +9,28 @@ from swarm.report.files import write_csv, write_json
 from swarm.report.seeds import fault_factors, interval, paired
 
 
+def ratio_floor(records: list[dict]) -> str | None:
+    """The batch optimum the ratio column is read against: ``optimum_anchored`` when every record has it
+    (unknown starts: a fused map lives in its robot's frame), else ``optimum``, else None."""
+    for floor in ("optimum_anchored", "optimum"):
+        if records and all(f"{floor}.rmse" in r for r in records):
+            return floor
+    return None
+
+
 def method_table(records: list[dict], methods: list[str]) -> list[dict]:
     """Per method: mean and 95% interval of final landmark RMSE and post-rendezvous error, and
-    (when the records hold the batch optimum) of the per-seed ratio RMSE / optimum RMSE."""
-    rows = []
-    with_optimum = all("optimum.rmse" in r for r in records)
+    (when the records hold the batch optimum) of the per-seed ratio RMSE / ``ratio_floor`` RMSE."""
+    rows, floor = [], ratio_floor(records)
     for m in methods:
         r_mean, r_lo, r_hi = interval([r[f"{m}.rmse"] for r in records])
         p_mean, p_lo, p_hi = interval([r.get(f"{m}.post", float("nan")) for r in records])
         row = {"method": m, "rmse_mean_m": r_mean, "rmse_lo_m": r_lo, "rmse_hi_m": r_hi,
                "post_mean_m": p_mean, "post_lo_m": p_lo, "post_hi_m": p_hi, "seeds": len(records)}
-        if with_optimum:  # paired: ratio per seed, then its mean and interval
+        if floor is not None:  # paired: ratio per seed, then its mean and interval
+            row["floor"] = floor
             row["x_optimum"], row["x_optimum_lo"], row["x_optimum_hi"] = interval(
-                [r[f"{m}.rmse"] / r["optimum.rmse"] for r in records])
+                [r[f"{m}.rmse"] / r[f"{floor}.rmse"] for r in records])
         rows.append(row)
     return rows
 
@@ -36,7 +45,7 @@ def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict 
     ratio = "x_optimum" in table[0]
     lines = [f"# {scenario}: {table[0]['seeds']} seeds", "",
              "| method | final landmark RMSE [m] (95% CI) | post-rendezvous mean error [m] (95% CI) |"
-             + (" RMSE / optimum, per seed (95% CI) |" if ratio else ""),
+             + (f" RMSE / {table[0]['floor']}, per seed (95% CI) |" if ratio else ""),
              "| --- | --- | --- |" + (" --- |" if ratio else "")]
     for r in table:
         line = (f"| {r['method']} | {_fmt(r['rmse_mean_m'])} ({_fmt(r['rmse_lo_m'])}-{_fmt(r['rmse_hi_m'])}) "
@@ -47,6 +56,9 @@ def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict 
     if ratio:
         lines += ["", "`optimum`: the centralised batch MAP (GTSAM, every honest robot's odometry and "
                   "observations, known association and starts); `optimum_solo`: each robot's own, averaged."]
+        if table[0]["floor"] == "optimum_anchored":
+            lines += ["`optimum_anchored` (unknown starts): the same graph with only the fusing robot's start "
+                      "known, the best map in the frame its fused map is evaluated in, averaged over robots."]
     lines += ["", "Paired per-seed comparisons (A wins = A has the lower error):", "",
               "| metric | A | B | A wins | B wins | mean(A-B) [m] | Wilcoxon p |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
