@@ -27,7 +27,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
+import threading
 import time
 
 from protocol import keys
@@ -196,15 +198,23 @@ def _finish(args, out, took: float) -> int:
 
 
 def _watch(args, session) -> int:
-    """Redraw the table in place every ``--interval`` s on one session until Ctrl-C (exit 0)."""
+    """Redraw the table in place every ``--interval`` s on one session until Ctrl-C (exit 0).
+
+    Ctrl-C only sets a flag (the handler is restored on return): the loop stops between two
+    queries, never with a KeyboardInterrupt raised inside a Zenoh call, and the session closes
+    at most one ``--timeout`` later.
+    """
     from rich.live import Live  # lazy: rich ~0.1 s, only for --watch
 
-    with Live(console=console(), auto_refresh=False, transient=False) as live:
-        try:
-            while True:
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        with Live(console=console(), auto_refresh=False, transient=False) as live:
+            while not stop.is_set():
                 t0 = time.monotonic()
                 out = collect(session, args.swarm, args.timeout)
                 live.update(render(report(out), args.swarm, time.monotonic() - t0), refresh=True)
-                time.sleep(max(0.0, args.interval - (time.monotonic() - t0)))
-        except KeyboardInterrupt:
-            return 0
+                stop.wait(max(0.0, args.interval - (time.monotonic() - t0)))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    return 0
