@@ -9,7 +9,8 @@ F1's by more than ``distinct_m`` m at F1's matched landmarks' centre or ``distin
 deg, sharing fewer than half of its pairs with F1; n2 inliers, cost c2) satisfy all of
 (``AcceptParams``, defaults in brackets):
 
-1. enough inliers: n1 >= ``min_inliers`` (8);
+1. enough inliers: n1 >= ``min_inliers`` (8; a robot aligning by ids uses 4,
+   ``swarm.core.align_swarm.align_config``);
 2. few conflicts: k1 <= ``conflict_fraction`` (0.3) x n1, k1 the near misses of
    ``swarm.core.align.count_conflicts`` (unmatched landmarks of both maps within
    ``coverage_m`` = 8 m of each other: both robots mapped the place and disagree);

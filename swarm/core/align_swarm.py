@@ -49,6 +49,24 @@ class AlignConfig:
     accept: AcceptParams = field(default_factory=AcceptParams)
 
 
+# With ids a match cannot be wrong by chance, so the 8 inliers that guard nn association against
+# fits of a symmetric layout (docs/alignment.md) only delay a pair, and so does the 5 m baseline of
+# a seed pair (a short one only makes a noisier seed for the weighted fit): on MRCLAM run 6 (a
+# 3 x 9 m arena) a pair's first 8 shared landmarks come 79-209 s after its first 2, and early maps
+# hold no pair 5 m apart. 4 pairs leave 5 dof to the residual test.
+ID_MIN_INLIERS = 4
+ID_MIN_BASELINE = 1.0  # [m]
+
+
+def align_config(by_id: bool, recheck_every: int = 5) -> AlignConfig:
+    """A robot's AlignConfig: by ids, seed pairs from ``ID_MIN_BASELINE`` m and acceptance from
+    ``ID_MIN_INLIERS`` shared landmarks; else (nn) the defaults."""
+    if not by_id:
+        return AlignConfig(False, recheck_every)
+    return AlignConfig(True, recheck_every, AlignParams(min_baseline=ID_MIN_BASELINE),
+                       AcceptParams(min_inliers=ID_MIN_INLIERS))
+
+
 def pair_rng(seed: int, a: str, b: str, step_a: int, step_b: int) -> np.random.Generator:
     """RANSAC's stream for pair (a, b) on the maps of steps (step_a, step_b): a pure function of them."""
     return np.random.default_rng([seed, 3, zlib.crc32(a.encode()), zlib.crc32(b.encode()), step_a, step_b])

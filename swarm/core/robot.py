@@ -16,7 +16,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from swarm.core.align_swarm import AlignConfig, SwarmAlignment
+from swarm.core.align_swarm import SwarmAlignment, align_config
 from swarm.core.faults import FaultKind, active_fault, corrupt
 from swarm.core.feedback import Feedback, ci_shift
 from swarm.core.filter import FastSLAM2
@@ -70,7 +70,7 @@ class RobotCore:
             cfg.feedback is Feedback.SMOOTH and cfg.fusing) else None  # the start is exact in its frame
         self.trust = PeerTrust(cfg.robot, cfg.trust) if cfg.uses_trust else None
         self.alignment = None if cfg.known_starts or not cfg.fusing else SwarmAlignment(
-            cfg.robot, cfg.seed, AlignConfig(cfg.association is Association.ID, cfg.align_recheck_every))
+            cfg.robot, cfg.seed, align_config(cfg.association is Association.ID, cfg.align_recheck_every))
 
     def begin(self) -> list[Output]:
         """The rounds before the robot's first frame (datasets)."""
