@@ -62,3 +62,22 @@ def test_a_small_arena_is_aligned_by_ids_where_a_5_m_seed_baseline_finds_no_pair
     assert "b" not in rounds(AlignConfig(True, accept=AcceptParams(min_inliers=ID_MIN_INLIERS)), small)
     got = rounds(align_config(True), small)["b"]
     assert abs(got.theta - T_AB.theta) < np.radians(2.0) and np.hypot(got.tx - T_AB.tx, got.ty - T_AB.ty) < 0.3
+
+
+def test_feedback_waits_for_chains_of_eight_inliers():
+    from swarm.core.align_swarm import FEEDBACK_MIN_INLIERS, chain_support
+    from swarm.core.frame_graph import FrameEdge
+
+    tree = [FrameEdge("a", "b", T_AB, 12.0), FrameEdge("b", "c", T_AB, 5.0), FrameEdge("d", "a", T_AB, 9.0)]
+    assert chain_support("a", tree) == {"b": 12, "c": 5, "d": 9}  # the weakest edge on the way
+    assert chain_support("c", tree) == {"b": 5, "a": 5, "d": 5}
+    al = SwarmAlignment("a", SEED, align_config(True))
+    fused = ["b" in al.update(maps(5), 40 * (k + 1)) for k in range(4)]
+    assert fused == [False, False, True, True]  # accepted at the third agreeing round, fused from then on
+    assert al.support == {"b": 5} and not al.sure(["b"]) and al.sure([])
+    big = {r: (1, robot_map(r, np.arange(12), xy)) for r, xy in
+           (("a", np.c_[np.arange(12.0) * 3, np.arange(12.0) ** 1.5]),
+            ("b", T_AB.inverse().apply(np.c_[np.arange(12.0) * 3, np.arange(12.0) ** 1.5])))}
+    for k in range(4):
+        al.update(big, 200 + 40 * k)
+    assert al.support["b"] >= FEEDBACK_MIN_INLIERS and al.sure(["b"])

@@ -56,6 +56,11 @@ class AlignConfig:
 # hold no pair 5 m apart. 4 pairs leave 5 dof to the residual test.
 ID_MIN_INLIERS = 4
 ID_MIN_BASELINE = 1.0  # [m]
+# Feedback changes a filter for good, where a fused map is made anew every round: it waits until
+# every edge of the chain to each fused peer holds this many inliers (nn's acceptance count). On
+# MRCLAM run 6 with ci, feeding back through the 4-inlier transforms raised the fused maps from
+# 0.91 to 1.23 m (seeds 1-10, docs/alignment.md).
+FEEDBACK_MIN_INLIERS = 8
 
 
 def align_config(by_id: bool, recheck_every: int = 5) -> AlignConfig:
@@ -65,6 +70,23 @@ def align_config(by_id: bool, recheck_every: int = 5) -> AlignConfig:
         return AlignConfig(False, recheck_every)
     return AlignConfig(True, recheck_every, AlignParams(min_baseline=ID_MIN_BASELINE),
                        AcceptParams(min_inliers=ID_MIN_INLIERS))
+
+
+def chain_support(me: str, tree) -> dict[str, int]:
+    """peer -> the fewest inliers (edge weight) on the tree path from ``me`` to it (tree : FrameEdges)."""
+    nbrs: dict[str, list[tuple[str, int]]] = {}
+    for e in tree:
+        nbrs.setdefault(e.a, []).append((e.b, int(e.weight)))
+        nbrs.setdefault(e.b, []).append((e.a, int(e.weight)))
+    support, todo = {me: 1 << 30}, [me]
+    while todo:
+        a = todo.pop()
+        for b, w in nbrs.get(a, []):
+            if b not in support:
+                support[b] = min(support[a], w)
+                todo.append(b)
+    support.pop(me)
+    return support
 
 
 def pair_rng(seed: int, a: str, b: str, step_a: int, step_b: int) -> np.random.Generator:
@@ -90,6 +112,7 @@ class SwarmAlignment:
         self.cycle_failures = 0  # rounds whose frames had a cycle that did not close
         self.events: list[dict] = []
         self.matched: dict[Pair, list[list[int]]] = {}  # pair -> (id in a, id in b) of the accepted fit's inliers
+        self.support: dict[str, int] = {}  # peer -> fewest inliers of an edge of its chain, this round
 
     def _aligner(self, pair: Pair) -> PairAligner:
         if pair not in self.aligners:  # its own rng is never drawn from: searches use pair_rng
@@ -154,6 +177,7 @@ class SwarmAlignment:
         frames = swarm_frames(robots, edges, centres, self.cfg.params.distinct_m, self.cfg.params.distinct_deg)
         if frames.consistent:
             out = {p: frames.transform(p, self.me) for p in robots if p != self.me}
+            self.support = chain_support(self.me, frames.tree)
             return {p: t for p, t in out.items() if t is not None}
         self.cycle_failures += 1
         direct = {}
@@ -162,7 +186,13 @@ class SwarmAlignment:
                 direct[e.b] = e.transform  # T_(me, b)
             elif e.b == self.me:
                 direct[e.a] = e.transform.inverse()  # T_(me, a) = T_(a, me)^-1
+        self.support = {e.b if e.a == self.me else e.a: int(e.weight) for e in edges if self.me in (e.a, e.b)}
         return direct
+
+    def sure(self, peers) -> bool:
+        """True when the chain to every one of ``peers`` held ``FEEDBACK_MIN_INLIERS`` inliers per edge
+        at the last round (the feedback's test)."""
+        return all(self.support.get(p, 0) >= FEEDBACK_MIN_INLIERS for p in peers)
 
     def report(self) -> dict:
         """Plain data for the metrics: per pair "a->b" (a < b) the accepted T_ab (3,) or None, its

@@ -182,6 +182,8 @@ class RobotCore:
         method = self.cfg.feedback_method
         if method is None or method not in fused.maps:
             return
+        if self.alignment is not None and not self.alignment.sure(inputs):
+            return  # unknown starts: not through a transform short of FEEDBACK_MIN_INLIERS
         maps = {r: m.map for r, m in inputs.items()} | {self.cfg.robot: due.own}
         g_now = None
         if self.drift is not None:
