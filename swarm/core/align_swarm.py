@@ -172,6 +172,7 @@ class SwarmAlignment:
                  for (a, b), al in sorted(self.aligners.items())
                  if a in pts and b in pts and al.accepted is not None]
         if not edges:
+            self.support = {}
             return {}
         centres = {r: p.xy.mean(axis=0) if len(p.ids) else np.zeros(2) for r, p in pts.items()}
         frames = swarm_frames(robots, edges, centres, self.cfg.params.distinct_m, self.cfg.params.distinct_deg)
