@@ -61,14 +61,15 @@ def floors(sc, seed: int) -> dict:
     per ordered pair "a->b", the error of b's start in the a-anchored solve: the transform T_ab
     the data allows (error_m at the centroid of the anchor graph's landmarks, error_deg)."""
     from swarm.core.align_swarm import robot_start_transform
-    from swarm.report.alignment import transform_error, true_transform
-    from swarm.run.optimum import anchored_for_scenario, optimum_for_scenario, per_robot_block
     from swarm.core.metrics import map_errors
+    from swarm.report.alignment import transform_error, true_transform
+    from swarm.run.optimum import optimum_anchored, per_robot_block, robot_tracks, scenario_problem
     from swarm.run.optimum_graph import SolveOptions
+    from swarm.run.optimum_solve import batch_map
 
-    anchored = anchored_for_scenario(sc, seed)
+    frames, starts, params, motion = problem = scenario_problem(sc, seed)  # the world once, for both solves
+    anchored = optimum_anchored(*problem)
     block = per_robot_block(anchored, sc.landmarks)
-    starts = {r.id: r.start for r in sc.robots}
     pairs = {}
     for a, res in anchored.items():
         for b, poses in res.poses.items():
@@ -79,7 +80,7 @@ def floors(sc, seed: int) -> dict:
             c_b = robot_start_transform(starts[b]).inverse().apply(centre)  # ... in b's true frame
             m, deg = transform_error(true_transform(est, a, b), true_transform(starts, a, b), c_b)
             pairs[f"{a}->{b}"] = {"error_m": m, "error_deg": deg}
-    known = optimum_for_scenario(sc, seed, options=SolveOptions(marginals=False))["optimum"]
+    known = batch_map(robot_tracks(frames, starts), params, motion, SolveOptions(marginals=False))  # no solos
     return {"optimum.known": map_errors(known.ids, known.xy, sc.landmarks)["landmark_rmse_m"],
             "optimum.anchored": block["landmark_rmse_m"],
             "optimum.anchored_robots": {r: b["landmark_rmse_m"] for r, b in block["robots"].items()},

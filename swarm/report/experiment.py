@@ -7,6 +7,7 @@ import numpy as np
 
 from swarm.report.files import write_csv, write_json
 from swarm.report.seeds import fault_factors, interval, paired
+from swarm.run.optimum import OPTIMUM_METHODS
 
 
 def ratio_floor(records: list[dict]) -> str | None:
@@ -129,7 +130,7 @@ def write_experiment(out: Path, scenario, methods: list[str], records: list[dict
     table = method_table(records, methods)
     with_post = [m for m in methods if any(np.isfinite(r.get(f"{m}.post", np.nan)) for r in records)]
     pairs = paired(records, with_post, "post") + paired(records, methods, "rmse")
-    fused = [m for m in methods if m not in ("fastslam2", "optimum", "optimum_solo", "optimum_anchored")]  # the rules
+    fused = [m for m in methods if m != "fastslam2" and m not in OPTIMUM_METHODS]  # the fusion rules
     factors = fault_factors(records, fused) if scenario.faults else None
     write_csv(out / "records.csv", records)
     write_csv(out / "table.csv", table)

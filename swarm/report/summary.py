@@ -7,8 +7,9 @@ from swarm.core.metrics import first_seen_trend, landmark_errors, map_errors, na
 from swarm.core.motion import UnicycleModel
 from swarm.report.alignment import alignment_metrics
 from swarm.report.trust import trust_metrics
-from swarm.run.optimum import (DATASET_OPTIONS, anchored_for_scenario, optimum_anchored, optimum_for_scenario,
-                               optimum_from_frames, optimum_metrics, per_robot_block)
+from swarm.run.optimum import (DATASET_OPTIONS, optimum_anchored, optimum_from_frames, optimum_metrics,
+                               per_robot_block, scenario_problem)
+from swarm.run.optimum_graph import SolveOptions
 from swarm.run.simulate import RunResult
 
 
@@ -95,20 +96,20 @@ def robot_weights(res: RunResult) -> dict:
 def scenario_optimum(sc, seed: int) -> dict:
     """The ``optimum`` / ``optimum_solo`` method blocks of a simulated run (GTSAM; seconds of CPU),
     and with unknown starts ``optimum_anchored`` (one solve per robot)."""
-    blocks = optimum_metrics(optimum_for_scenario(sc, seed), sc.landmarks)
-    if not sc.known_starts:
-        blocks["optimum_anchored"] = per_robot_block(anchored_for_scenario(sc, seed), sc.landmarks)
-    return blocks
+    return _optimum_blocks(scenario_problem(sc, seed), sc, SolveOptions())
 
 
 def dataset_optimum(p) -> dict:
-    """The ``optimum`` / ``optimum_solo`` (/ ``optimum_anchored``) blocks of a dataset plan
-    (``sim.dataset_plan.DatasetPlan``)."""
+    """The same blocks of a dataset plan (``sim.dataset_plan.DatasetPlan``)."""
     starts = {r.id: r.start for r in p.scenario.robots}
-    args = (p.frames, starts, p.scenario.params, UnicycleModel(), DATASET_OPTIONS)
-    blocks = optimum_metrics(optimum_from_frames(*args), p.scenario.landmarks)
-    if not p.scenario.known_starts:
-        blocks["optimum_anchored"] = per_robot_block(optimum_anchored(*args), p.scenario.landmarks)
+    return _optimum_blocks((p.frames, starts, p.scenario.params, UnicycleModel()), p.scenario, DATASET_OPTIONS)
+
+
+def _optimum_blocks(problem: tuple, sc, options) -> dict:
+    """problem : (frames, starts, params, motion); sc : the scenario (truth, known_starts)."""
+    blocks = optimum_metrics(optimum_from_frames(*problem, options), sc.landmarks)
+    if not sc.known_starts:
+        blocks["optimum_anchored"] = per_robot_block(optimum_anchored(*problem, options), sc.landmarks)
     return blocks
 
 

@@ -27,6 +27,7 @@ from swarm.core.params import Params
 from swarm.run.optimum_graph import SolveOptions
 from swarm.run.optimum_solve import BatchResult, batch_map
 
+OPTIMUM_METHODS = ("optimum", "optimum_solo", "optimum_anchored")  # the method blocks this module makes
 METRIC_KEYS = ("landmark_rmse_m", "x_err_m", "y_err_m", "mean_err_m")
 
 # A real robot: heavy-tailed range-bearing (Huber at the usual 95%-efficiency 1.345); a floor of
@@ -60,6 +61,13 @@ def scenario_frames(scenario: Scenario, seed: int) -> tuple[dict[str, list[Frame
     return frames, {r: np.array(p) for r, p in poses.items()}
 
 
+def robot_tracks(frames: Mapping[str, Sequence[Frame]], starts: Mapping[str, np.ndarray],
+                 robots: Sequence[str] | None = None) -> list[RobotTrack]:
+    """One RobotTrack per robot of ``robots`` (default: every robot of ``frames``, in its order)."""
+    names = list(frames) if robots is None else robots
+    return [RobotTrack(r, np.asarray(starts[r], float), list(frames[r])) for r in names]
+
+
 def optimum_from_frames(frames: Mapping[str, Sequence[Frame]], starts: Mapping[str, np.ndarray],
                         params: Params, motion: MotionModel,
                         options: SolveOptions = SolveOptions()) -> dict:
@@ -67,7 +75,7 @@ def optimum_from_frames(frames: Mapping[str, Sequence[Frame]], starts: Mapping[s
 
     frames : robot -> its frames in time order; starts : robot -> (3,) start pose.
     """
-    tracks = [RobotTrack(r, np.asarray(starts[r], float), list(frames[r])) for r in frames]
+    tracks = robot_tracks(frames, starts)
     if not tracks:
         raise ValueError("the batch optimum needs at least one (honest) robot")
     solo = {tr.robot: batch_map([tr], params, motion, options) for tr in tracks}
@@ -103,27 +111,24 @@ def optimum_anchored(frames: Mapping[str, Sequence[Frame]], starts: Mapping[str,
     free = dataclasses.replace(options, marginals=False)
     out = {}
     for anchor in frames:
-        tracks = [RobotTrack(r, np.asarray(starts[r], float), list(frames[r])) for r in linked_robots(frames, anchor)]
+        tracks = robot_tracks(frames, starts, linked_robots(frames, anchor))
         out[anchor] = batch_map(tracks, params, motion, dataclasses.replace(free, anchor=anchor))
     return out
+
+
+def scenario_problem(scenario: Scenario, seed: int, robots: Sequence[str] | None = None) -> tuple:
+    """(frames, starts, params, motion) of simulated run (scenario, seed) over its honest robots (of
+    ``robots``): the arguments of ``optimum_from_frames`` and ``optimum_anchored``, the world run once."""
+    frames, _ = scenario_frames(scenario, seed)
+    keep = honest_robots(scenario, robots)
+    starts = {r.id: r.start for r in scenario.robots}
+    return {r: frames[r] for r in keep}, starts, scenario.params, BicycleModel(scenario.params.wheelbase)
 
 
 def optimum_for_scenario(scenario: Scenario, seed: int, robots: Sequence[str] | None = None,
                          options: SolveOptions = SolveOptions()) -> dict:
     """The batch optimum of simulated run (scenario, seed) over its honest robots (of ``robots``)."""
-    frames, _ = scenario_frames(scenario, seed)
-    keep = honest_robots(scenario, robots)
-    starts = {r.id: r.start for r in scenario.robots}
-    return optimum_from_frames({r: frames[r] for r in keep}, starts, scenario.params,
-                               BicycleModel(scenario.params.wheelbase), options)
-
-
-def anchored_for_scenario(scenario: Scenario, seed: int, options: SolveOptions = SolveOptions()) -> dict:
-    """``optimum_anchored`` of simulated run (scenario, seed) over its honest robots: robot -> BatchResult."""
-    frames, _ = scenario_frames(scenario, seed)
-    starts = {r.id: r.start for r in scenario.robots}
-    return optimum_anchored({r: frames[r] for r in honest_robots(scenario)}, starts, scenario.params,
-                            BicycleModel(scenario.params.wheelbase), options)
+    return optimum_from_frames(*scenario_problem(scenario, seed, robots), options)
 
 
 def dataset_frames(folder: str | Path, robots: Sequence[str] | None = None, t_end: float | None = None):
