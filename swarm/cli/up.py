@@ -60,6 +60,7 @@ def world_linger(timeout: float | None) -> float:
 
 def _argv(args, swarm: str) -> list[str]:
     out = ["--seed", str(args.seed), "--swarm", swarm, "--pace", args.pace, "--no-multicast-scouting"]
+    out += [f"--param={item}" for item in args.param]  # world and robots: the same parameters
     if args.dataset is not None:
         out += ["--dataset", args.dataset]
         out += ["--robots", args.robots] if args.robots is not None else []
@@ -161,7 +162,7 @@ def run(args) -> int:
     state = Path(args.state_dir) if args.state_dir else out / "state"
     try:
         state.mkdir(parents=True, exist_ok=True)
-        for old in state.glob("*.ckpt"):
+        for old in state.glob("*.ckpt*"):  # checkpoints, their journals (r1.ckpt.j<pid>-<n>), torn temp files
             old.unlink()
     except OSError as exc:
         raise OutputError(f"cannot prepare {state}: {exc.strerror or exc}") from None

@@ -52,6 +52,7 @@ class Recorder:
         self.record_steps: list[int] = []
         self.local: list[IdsXY] = []
         self.fused: dict[str, dict[int, FusedMap]] = {m: {} for m in self.methods}
+        self.fused_log: list[tuple[str, int]] = []  # (method, step) in the order recorded (a journal's cursor)
         self.final_local: LocalMap | None = None
         self.duplicates_dropped = 0
         self.filter_done = False
@@ -82,6 +83,7 @@ class Recorder:
     def fused_map(self, step: int, method: str, f: FusedMap) -> None:
         with self.lock:
             self.fused[method][step] = f
+            self.fused_log.append((method, step))
 
     def note_fused(self, peer: str, step: int) -> None:
         """First step at which a map of ``peer`` sharing a landmark with ours was fused."""
@@ -120,12 +122,42 @@ class Recorder:
                     "filter_done": self.filter_done, "fusion_done_step": self.fusion_done_step,
                     "first_fused": dict(self.first_fused), "trust_events": [dict(e) for e in self.trust_events]}
 
+    def history_since(self, mark: tuple[int, int]) -> tuple[dict, tuple[int, int]]:
+        """What was recorded at rounds after ``mark`` (``(0, 0)``: all), for an append-only journal.
+
+        Returns ``(chunk, mark')``: chunk = {"local": [(step, ids, xy)], "fused": [(method, step, FusedMap)]};
+        ``head_state()`` plus the chunks in order rebuild ``state_dict()`` (``with_history``)."""
+        with self.lock:
+            n_local, n_fused = mark
+            local = [(s, *m) for s, m in zip(self.record_steps[n_local:], self.local[n_local:])]
+            fused = [(m, s, self.fused[m][s]) for m, s in self.fused_log[n_fused:]]
+            return {"local": local, "fused": fused}, (len(self.local), len(self.fused_log))
+
+    def head_state(self) -> dict:
+        """``state_dict()`` without the per-round history (``history_since`` journals it)."""
+        d = self.state_dict()
+        d["record_steps"], d["local"], d["fused"] = [], [], {m: {} for m in self.methods}
+        return d
+
+    @staticmethod
+    def with_history(head: dict, chunks: list[dict]) -> dict:
+        """The ``state_dict()`` that ``head`` (``head_state()``) and its journal ``chunks`` stand for."""
+        d = {**head, "record_steps": [], "local": [], "fused": {m: dict(v) for m, v in head["fused"].items()}}
+        for chunk in chunks:
+            for step, ids, xy in chunk["local"]:
+                d["record_steps"].append(step)
+                d["local"].append((ids, xy))
+            for method, step, f in chunk["fused"]:
+                d["fused"].setdefault(method, {})[step] = f
+        return d
+
     def load_state_dict(self, d: dict) -> None:
         """Inverse of ``state_dict``."""
         with self.lock:
             self.traj[:] = d["traj"]
             self.step, self.record_steps, self.local = d["step"], list(d["record_steps"]), list(d["local"])
             self.fused = {m: dict(d["fused"].get(m, {})) for m in self.methods}
+            self.fused_log = [(m, s) for m in self.methods for s in self.fused[m]]
             self.final_local, self.duplicates_dropped = d["final_local"], d["duplicates_dropped"]
             self.filter_done, self.fusion_done_step = d["filter_done"], d["fusion_done_step"]
             self.first_fused = dict(d["first_fused"])

@@ -83,6 +83,7 @@ class RobotNode:
         self.rejoins = 0  # new sessions this process has opened (status extra)
         self.checkpoint_step: int | None = None
         self.checkpoint_ms: float | None = None
+        self.checkpoints = checkpoint.CheckpointWriter(checkpoint.path_for(cfg.state_dir or ".", cfg.robot))
         if cfg.resume or restore is not None:
             self._resume(restore)
         if restore is not None:
@@ -199,7 +200,7 @@ class RobotNode:
     def save_checkpoint(self) -> None:
         """Write this robot's checkpoint atomically (filter thread, or after it stopped)."""
         t0 = time.perf_counter()
-        checkpoint.write(checkpoint.path_for(self.cfg.state_dir, self.cfg.robot), checkpoint.snapshot(self))
+        self.checkpoints.save(self)
         self.checkpoint_step, self.checkpoint_ms = self.core.recorder.step, (time.perf_counter() - t0) * 1e3
 
     def _final_checkpoint(self) -> None:
