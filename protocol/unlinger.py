@@ -17,9 +17,12 @@ partition test, ``tests/test_partition.py``):
 
 Without SO_LINGER ``close()`` returns at once and the kernel still sends what is left
 in the background (the usual TCP behaviour). :class:`LingerSweeper` is a daemon thread
-that looks at this process's TCP sockets every ``period_s`` (``/proc/self/fd``) and
-clears SO_LINGER on each new one; links live far longer than the period. It does not
-touch Zenoh's API and never blocks; on a system without ``/proc`` it does nothing.
+that looks at this process's TCP sockets (``/proc/self/fd``) and clears SO_LINGER on each
+new one; links live far longer than the period. The period starts at ``period_s`` and doubles
+after each sweep that met no new socket, up to ``max_period_s``, and falls back to ``period_s``
+as soon as one appears: a sweep reads every descriptor, and in a 32-robot swarm a robot's
+sweeps every 0.2 s took 6% of its CPU with nothing new to clear. It does not touch Zenoh's API
+and never blocks; on a system without ``/proc`` it does nothing.
 """
 from __future__ import annotations
 
@@ -71,11 +74,14 @@ def _socket_of(fd: int) -> socket.socket | None:
 
 
 class LingerSweeper:
-    """A daemon thread clearing SO_LINGER on this process's new TCP sockets every ``period_s``."""
+    """A daemon thread clearing SO_LINGER on this process's new TCP sockets, every ``period_s`` to
+    ``max_period_s`` [s] (``next_period``)."""
 
-    def __init__(self, period_s: float = 0.2, fd_dir: str = "/proc/self/fd") -> None:
-        self.period_s, self.fd_dir = period_s, fd_dir
+    def __init__(self, period_s: float = 0.2, fd_dir: str = "/proc/self/fd", max_period_s: float = 1.6) -> None:
+        self.period_s, self.max_period_s, self.fd_dir = period_s, max_period_s, fd_dir
         self.cleared = 0  # sockets whose linger this sweeper turned off
+        self.met_new = False  # the last sweep met a socket the one before had not seen, or cleared one
+        self._seen: set[str] = set()  # the sockets of the last sweep
         self._done: set[str] = set()  # "socket:[inode]" cleared, or no TCP socket: not looked at again
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="cslam-unlinger", daemon=True)
@@ -109,13 +115,21 @@ class LingerSweeper:
             if result is not False:  # a TCP socket without linger yet is looked at again
                 self._done.add(target)
             cleared += result is True
+        self.met_new = bool(live - self._seen) or cleared > 0
+        self._seen = live
         self._done &= live
         self.cleared += cleared
         return cleared
 
+    def next_period(self, period: float) -> float:
+        """The wait [s] before the next sweep: ``period_s`` after one that met a new socket, else doubled."""
+        return self.period_s if self.met_new else min(2.0 * period, self.max_period_s)
+
     def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
+        period = self.period_s
+        while not self._stop.wait(period):
             self.sweep()
+            period = self.next_period(period)
 
 
 def start_sweeper(period_s: float = 0.2) -> LingerSweeper:

@@ -98,6 +98,22 @@ def test_sweep_clears_new_sockets_once_and_leaks_no_descriptor():
             s.close()
 
 
+def test_the_period_backs_off_while_nothing_is_new_and_snaps_back_on_a_new_socket():
+    sweeper = LingerSweeper(period_s=0.2, max_period_s=1.6)
+    sweeper.sweep()
+    sweeper.sweep()  # the same sockets again: nothing new
+    assert not sweeper.met_new
+    assert [sweeper.next_period(p) for p in (0.2, 0.4, 0.8, 1.6)] == [0.4, 0.8, 1.6, 1.6]
+    sock = socket.socket()
+    try:
+        sweeper.sweep()
+        assert sweeper.met_new and sweeper.next_period(1.6) == 0.2
+        sweeper.sweep()
+        assert not sweeper.met_new  # a TCP socket without linger, seen before, is not new
+    finally:
+        sock.close()
+
+
 def test_sweep_without_proc_does_nothing(tmp_path):
     assert LingerSweeper(fd_dir=str(tmp_path / "missing")).sweep() == 0
 
