@@ -170,3 +170,21 @@ def test_up_dataset_bad_arguments(tmp_path):
         assert res.returncode == 2 and "--robots applies to --dataset runs only" in res.stderr, (cmd, res.stderr)
         # (--robots is for datasets: a scenario lists its robots)
     assert not (tmp_path / "o").exists()
+
+
+def test_up_dataset_param_reaches_every_robot(tmp_path):
+    """``--param``: the robot processes filter with the given noise and particle count, as the in-process
+    replay with those parameters does (bit for bit), unlike the default's; metrics.json says which."""
+    from sim.dataset_plan import MRCLAM_PARAMS
+
+    robots = ["r3", "r2"]
+    params = MRCLAM_PARAMS.replace(sigma_g=0.06, particles=40)
+    ref = simulate_dataset(SLICE, methods=["mp"], robots=robots, params=params)
+    default = simulate_dataset(SLICE, methods=["mp"], robots=robots)
+    out = tmp_path / "up"
+    _up(out, "--pace", "lockstep", "--fusion", "mp", "--robots", ",".join(robots),
+        "--param", "sigma_g=0.06", "--param=particles=40")
+    _same_local_maps(out, ref)
+    assert not all(np.array_equal(ref.final_local[r].xy, default.final_local[r].xy) for r in robots)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["params"]["sigma_g"] == 0.06 and metrics["particles"] == 40

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from sim.builtins import builtin_names, load
 from swarm.cli.errors import UsageError
+from swarm.cli.run_params import PARAM_HELP, with_params
 from swarm.core.faults import Fault, FaultKind
 from swarm.core.feedback import Feedback
 from swarm.core.fusion.rules import RULES
@@ -53,6 +54,7 @@ def run_parent() -> argparse.ArgumentParser:
     g.add_argument("--dataset", default=None, metavar="mrclam:DIR",
                    help="replay a real dataset (UTIAS MRCLAM run folder, see `cslam data`) instead of a scenario")
     g.add_argument("--duration", type=float, default=None, help="dataset: replay only the first SECONDS (default: all)")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help=PARAM_HELP)
     g.add_argument("--robots", default=None, metavar=ROBOTS_METAVAR,
                    help="dataset: replay only these robots (default: all; every node of a run needs the same list)")
     return p
@@ -181,7 +183,10 @@ def dataset_plan(args):
         raise UsageError("--duration must be > 0 seconds")
     robots = robot_list(args.robots, args.dataset)
     every = fuse_every_s(args.fuse_every)
-    p = plan(parse_dataset(args.dataset), args.duration, every, robots)
+    from sim.dataset_plan import MRCLAM_PARAMS  # noqa: PLC0415  lazy: as ``plan``
+
+    p = plan(parse_dataset(args.dataset), args.duration, every, robots,
+             params=with_params(MRCLAM_PARAMS, getattr(args, "param", None)))
     if not p.rounds:
         raise UsageError(f"the dataset window (--duration {args.duration:g} s) ends before its first fusion round "
                          f"(every {every:g} s): nothing to run; give a longer --duration")
@@ -191,7 +196,13 @@ def dataset_plan(args):
 def scenario(args):
     """The scenario of ``--scenario`` / ``--steps`` / ``--fuse-every`` (``--robots`` is dataset-only)."""
     robot_list(args.robots, None)
-    return with_starts(load(args.scenario, args.steps, args.fuse_every), args)
+    return with_starts(scenario_with_params(load(args.scenario, args.steps, args.fuse_every), args), args)
+
+
+def scenario_with_params(sc, args):
+    """Scenario ``sc`` with the ``--param`` overrides of ``args`` (``swarm.cli.run_params``)."""
+    params = with_params(sc.params, getattr(args, "param", None))
+    return sc if params is sc.params else dataclasses.replace(sc, params=params)
 
 
 def parse_methods(text: str, single_robot: bool) -> list[str]:

@@ -9,9 +9,10 @@ from pathlib import Path
 
 from sim.builtins import load
 from swarm.cli.common import (SCENARIO_HELP, HelpFormatter, add_feedback_arg, add_unknown_starts_arg, parse_methods,
-                              with_starts)
+                              scenario_with_params, with_starts)
 from swarm.cli.errors import UsageError
 from swarm.cli.progress import progress_bar
+from swarm.cli.run_params import PARAM_HELP
 from swarm.core.fusion.types import FusionParams
 from swarm.report.files import prepare_dir
 
@@ -31,6 +32,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--fusion", default="all", help="comma-separated fusion methods or 'all'")
     p.add_argument("--steps", type=int, default=None, help="override the scenario's step count (default: its own)")
     p.add_argument("--fuse-every", type=int, default=None, help="steps between fusion rounds (default: the scenario's)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help=PARAM_HELP)
     p.add_argument("--out", default="out/experiment", help="output directory")
     p.add_argument("--optimum", action=argparse.BooleanOptionalAction, default=True,
                    help="also compute the centralised batch optimum per seed (GTSAM) and the ratio to it")
@@ -63,7 +65,7 @@ def run(args) -> int:
 
     if args.seeds < 1:
         raise UsageError("--seeds must be >= 1")
-    sc = with_starts(load(args.scenario, args.steps, args.fuse_every), args)
+    sc = with_starts(scenario_with_params(load(args.scenario, args.steps, args.fuse_every), args), args)
     methods = parse_methods(args.fusion, len(sc.robots) < 2)
     out = prepare_dir(args.out)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))

@@ -1,6 +1,8 @@
 """metrics.json content from a RunResult (pure: builds dicts, writes nothing)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from swarm.core.metrics import first_seen_trend, landmark_errors, map_errors, nanmean, nees, pose_rmse
@@ -154,7 +156,8 @@ def build_metrics(res: RunResult, wall_s: float, optimum: dict | None = None) ->
         curve[method] = {k: _curve(curves, k) for k in ("x_err_m", "y_err_m", "mean_err_m")}
     methods.update(optimum or {})
     out = {"scenario": sc.name, "seed": res.seed, "steps": sc.steps, "particles": sc.params.particles,
-           "wall_s": round(wall_s, 3), "robots": {rid: _robot_block(res, rid) for rid in sc.robot_ids()},
+           "params": dataclasses.asdict(sc.params), "wall_s": round(wall_s, 3),
+           "robots": {rid: _robot_block(res, rid) for rid in sc.robot_ids()},
            "methods": methods, "curve": curve, "landmarks": _landmarks(res),
            "rendezvous_step": res.rendezvous_step}
     if res.fused_curves:
