@@ -1,7 +1,7 @@
 """Benchmark: how cslam scales (issue 16 item 4). Prints figures only.
 
     python bench/scale.py [--parts epoch,fusion,wire,realtime] [--window 60] [--counts 2,4,8,16]
-                          [--sites 1|2] [--limit 0.5] [--nice 0]
+                          [--sites 1|2] [--limit 0.5] [--nice 0] [--map-wire summary|compact]
 
 (a) epoch: ms per FastSLAM 2.0 observation epoch (predict + observe incl. resampling) for
     N = 100, 300, 1000 particles and K = 2, 6, 12 observations, on the mature state of
@@ -167,7 +167,7 @@ def catch_up(c, sw, ids: list[str], within_s: float = 0.1, deadline_s: float = 3
     return None
 
 
-def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0) -> dict:
+def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0, wire: str = "summary") -> dict:
     """One realtime run of n robots; lags over the window after every robot stepped."""
     from sim import designs
 
@@ -177,7 +177,7 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0)
     ids = [r["id"] for r in sc["robots"]]
     cls = SiteSwarm if sites > 1 else HZ.Swarm
     sw = cls(work / f"logs{n}", str(path), ids, pace="realtime", linger=2, world_args=["--wait-robots", "600"],
-             robot_args=["--nice", str(nice)])
+             robot_args=["--nice", str(nice), "--map-wire", wire])
     sw.sites = sites
     lag, behind, world_lag, loads = [], [], [], []
     try:
@@ -202,7 +202,7 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0)
     finally:
         sw.close()
     worst = max(lag, default=float("inf"))
-    return {"robots": n, "sites": sites, "samples": len(behind), "lag_max_s": round(worst, 3),
+    return {"robots": n, "sites": sites, "map_wire": wire, "samples": len(behind), "lag_max_s": round(worst, 3),
             "lag_p95_s": round(float(np.percentile(lag, 95)), 3) if lag else None,
             "start_catch_up_s": caught_up,
             "behind_schedule_max_s": round(max(behind, default=float("inf")), 3),
@@ -212,14 +212,14 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0)
             "load_avg": round(float(np.mean(loads)), 1) if loads else None}
 
 
-def bench_realtime(counts: list[int], window_s: float, sites: int, limit_s: float, nice: int) -> None:
+def bench_realtime(counts: list[int], window_s: float, sites: int, limit_s: float, nice: int, wire: str) -> None:
     """(d) grow the swarm until a robot's lag passes ``limit_s``."""
     import tempfile
 
     print(f"\n(d) realtime swarms, {window_s:g} s each, {sites} site(s), robots --nice {nice}, {load()} before")
     work = Path(tempfile.mkdtemp(prefix="cslam-scale-"))
     for n in counts:
-        got = realtime_run(n, window_s, sites, work, nice)
+        got = realtime_run(n, window_s, sites, work, nice, wire)
         print(json.dumps(got), flush=True)
         if max(got["lag_max_s"], got["behind_schedule_max_s"]) > limit_s:
             print(f"    {n} robots: a robot lags more than {limit_s:g} s (its status lag_s, or behind the realtime "
@@ -237,13 +237,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--sites", type=int, default=1, help="(d) sites, each behind its own router")
     ap.add_argument("--limit", type=float, default=0.5, help="(d) lag [s] that ends the sweep")
     ap.add_argument("--nice", type=int, default=0, help="(d) the robots' --nice (the world keeps its priority)")
+    ap.add_argument("--map-wire", default="summary", choices=("summary", "compact"), help="(d) the robots' --map-wire")
     args = ap.parse_args(argv)
     parts = args.parts.split(",")
     for name, part in (("epoch", bench_epoch), ("fusion", bench_fusion), ("wire", bench_wire)):
         if name in parts:
             part()
     if "realtime" in parts:
-        bench_realtime([int(x) for x in args.counts.split(",")], args.window, args.sites, args.limit, args.nice)
+        bench_realtime([int(x) for x in args.counts.split(",")], args.window, args.sites, args.limit, args.nice,
+                       args.map_wire)
 
 
 if __name__ == "__main__":
