@@ -140,6 +140,15 @@ def lower_priority(n: int) -> None:
         os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + n))
 
 
+def load_kernels(robot: str) -> None:
+    """Load (or, on a cold cache, compile) the filter's and the fusion's compiled kernels before the
+    session opens: the world waits for our liveliness token, so the ~1 s this takes no longer puts
+    the robot behind a realtime world at its first frame (it did, 1-3 s, and more with many robots)."""
+    from swarm.core.warm import warm  # noqa: PLC0415  lazy: numba, the robot only
+
+    print(f"cslam robot {robot}: kernels ready in {warm():.1f} s", file=sys.stderr, flush=True)
+
+
 def run(args) -> int:
     """Open the session and run the robot until the world leaves after the last step."""
     from swarm.node.robot import RobotNode  # noqa: PLC0415  lazy: the robot node and its core, ~150 ms
@@ -148,6 +157,7 @@ def run(args) -> int:
     lower_priority(args.nice)
     quiet_zenoh()
     prepare_process()
+    load_kernels(cfg.core.robot)
 
     def make_node(session, state):
         try:
