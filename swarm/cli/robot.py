@@ -140,13 +140,19 @@ def lower_priority(n: int) -> None:
         os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + n))
 
 
+SLOW_KERNELS_S = 3.0  # [s] loading the cached kernels takes ~1 s; more means they were compiled
+
+
 def load_kernels(robot: str) -> None:
     """Load (or, on a cold cache, compile) the filter's and the fusion's compiled kernels before the
     session opens: the world waits for our liveliness token, so the ~1 s this takes no longer puts
-    the robot behind a realtime world at its first frame (it did, 1-3 s, and more with many robots)."""
+    the robot behind a realtime world at its first frame (it did, 1-3 s, and more with many robots).
+    Says so on stderr only when it took long (a cold cache: ``python -m swarm.core.warm`` fills it)."""
     from swarm.core.warm import warm  # noqa: PLC0415  lazy: numba, the robot only
 
-    print(f"cslam robot {robot}: kernels ready in {warm():.1f} s", file=sys.stderr, flush=True)
+    took = warm()
+    if took > SLOW_KERNELS_S:
+        print(f"cslam robot {robot}: compiled kernels in {took:.1f} s (cold cache)", file=sys.stderr, flush=True)
 
 
 def run(args) -> int:
