@@ -93,8 +93,12 @@ def test_robot_sigkilled_from_outside_without_respawn(tmp_path):
     os.killpg(run["pids"]["r3"], signal.SIGKILL)
     code, err = _finish(proc)
     assert code == 0, err[-3000:]
-    line = next(ln for ln in err.splitlines() if "r3 was killed by SIGKILL" in ln)
-    assert "last lines of" not in line or not line.endswith(":"), line  # never an empty log tail
+    lines = err.splitlines()
+    at = next(i for i, ln in enumerate(lines) if "r3 was killed by SIGKILL" in ln)
+    if "last lines of" in lines[at]:  # never an empty log tail: the log's lines follow
+        assert lines[at].endswith(":") and at + 1 < len(lines) and lines[at + 1].strip(), lines[at:at + 3]
+    else:
+        assert "is empty)" in lines[at], lines[at]
     m = _json(out / "metrics.json")
     assert m["partial"] is True and [e["id"] for e in m["lost_robots"]] == ["r3"] and set(m["robots"]) == {"r1", "r2"}
 

@@ -38,6 +38,9 @@ def _check_rrd(path, wire: str) -> None:
     for r in ("r1", "r2"):
         assert len(cols[f"/robots/{r}/trajectory/estimate"]["LineStrips2D:strips"][-1][0]) >= 4  # a map per round
         assert 0 < scalars(cols, f"/metrics/neff/{r}")[-1]
+    # a rate needs two statuses of one process: with compact, r2 restarts at step 100, and each of its two
+    # lives (100 steps, then a 1 s catch-up after the world has finished) may publish only one
+    for r in ("r1", "r2") if wire == "summary" else ("r1",):
         out = scalars(cols, f"/metrics/bytes_per_s/out/{r}")
         assert out and all(v >= 0 for v in out) and max(out) > 100  # robots send maps and status
     weights = [scalars(cols, f"/metrics/fusion_weight/mp/r1/{c}") for c in ("r1", "r2")]
