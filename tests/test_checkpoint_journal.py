@@ -99,3 +99,25 @@ def test_a_torn_tail_is_ignored_and_a_short_journal_is_refused(run, tmp_path):
         fh.truncate(a.checkpoints.size - 3)
     with pytest.raises(checkpoint.CheckpointError, match="journal"):
         checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg)
+
+
+def test_a_failed_save_makes_the_next_one_start_a_whole_new_journal(run, tmp_path, monkeypatch):
+    cfg, frames, make = run
+    a = make()
+    feed(a, frames[:80])
+    a.checkpoints.save(a)
+    feed(a, frames[80:])
+    real = checkpoint.write
+
+    def full_disk(path, data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(checkpoint, "write", full_disk)
+    with pytest.raises(OSError):
+        a.checkpoints.save(a)
+    assert a.checkpoints.journal is None
+    monkeypatch.setattr(checkpoint, "write", real)
+    a.checkpoints.save(a)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r1.ckpt", a.checkpoints.journal.name]
+    got = checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg)["core"]["recorder"]
+    assert got["record_steps"] == a.core.recorder.record_steps

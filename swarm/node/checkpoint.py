@@ -91,13 +91,17 @@ class CheckpointWriter:
         if first:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.journal = self.path.with_name(f"{self.path.name}.j{os.getpid()}-{next(_journals)}")
-        with open(self.journal, "ab") as fh:
-            pickle.dump(chunk, fh, protocol=pickle.HIGHEST_PROTOCOL)
-            fh.flush()
-            os.fsync(fh.fileno())
-            size = fh.tell()
-        data["journal"] = {"file": self.journal.name, "bytes": size}
-        write(self.path, data)  # its directory fsync also makes a new journal's name durable
+        try:
+            with open(self.journal, "ab") as fh:
+                pickle.dump(chunk, fh, protocol=pickle.HIGHEST_PROTOCOL)
+                fh.flush()
+                os.fsync(fh.fileno())
+                size = fh.tell()
+            data["journal"] = {"file": self.journal.name, "bytes": size}
+            write(self.path, data)  # its directory fsync also makes a new journal's name durable
+        except OSError:
+            self.journal, self.mark = None, (0, 0)  # a torn append: the next save starts a whole new journal
+            raise
         self.size, self.mark = size, mark
         if first:
             for old in self.path.parent.glob(f"{self.path.name}.j*"):
