@@ -38,8 +38,8 @@ def _check_rrd(path, wire: str) -> None:
     for r in ("r1", "r2"):
         assert len(cols[f"/robots/{r}/trajectory/estimate"]["LineStrips2D:strips"][-1][0]) >= 4  # a map per round
         assert 0 < scalars(cols, f"/metrics/neff/{r}")[-1]
-    # a rate needs two statuses of one process: with compact, r2 restarts at step 100, and each of its two
-    # lives (100 steps, then a 1 s catch-up after the world has finished) may publish only one
+    # a rate needs two statuses of one process: with compact, r2 restarts at step 100, and its lives around
+    # the restart (100 steps, then a catch-up from the archive) may each span fewer than two polls
     for r in ("r1", "r2") if wire == "summary" else ("r1",):
         out = scalars(cols, f"/metrics/bytes_per_s/out/{r}")
         assert out and all(v >= 0 for v in out) and max(out) > 100  # robots send maps and status
@@ -58,7 +58,9 @@ def test_up_records_and_the_recording_evaluates_to_the_same_metrics(tmp_path, wi
     from swarm.node.mcap_record import read_metadata
 
     mcap, rrd, out, again = tmp_path / "run.mcap", tmp_path / "run.rrd", tmp_path / "up", tmp_path / "again"
-    up = subprocess.run(CLI + ["up", "--steps", "200", "--seed", "2", "--record", str(mcap), "--view-save", str(rrd),
+    # 400 steps: the viewer polls statuses every 0.5 s and a rate needs two of one process; robots load
+    # their kernels before the run, so 200 lockstep steps could end within one or two polls
+    up = subprocess.run(CLI + ["up", "--steps", "400", "--seed", "2", "--record", str(mcap), "--view-save", str(rrd),
                                "--map-wire", wire, "--out", str(out), "--no-plots", "--no-progress",
                                "--timeout", "120", *RUNS[wire]], capture_output=True, text=True, timeout=180)
     assert up.returncode == 0, up.stderr[-3000:]
