@@ -58,9 +58,9 @@ def test_up_records_and_the_recording_evaluates_to_the_same_metrics(tmp_path, wi
     from swarm.node.mcap_record import read_metadata
 
     mcap, rrd, out, again = tmp_path / "run.mcap", tmp_path / "run.rrd", tmp_path / "up", tmp_path / "again"
-    # 400 steps: the viewer polls statuses every 0.5 s and a rate needs two of one process; robots load
-    # their kernels before the run, so 200 lockstep steps could end within one or two polls
-    up = subprocess.run(CLI + ["up", "--steps", "400", "--seed", "2", "--record", str(mcap), "--view-save", str(rrd),
+    # 800 steps: the viewer polls statuses every 0.5 s and a rate needs two polls of one process; with the
+    # kernels loaded before the run, 200 lockstep steps could end within one poll, 400 within two (~1 s)
+    up = subprocess.run(CLI + ["up", "--steps", "800", "--seed", "2", "--record", str(mcap), "--view-save", str(rrd),
                                "--map-wire", wire, "--out", str(out), "--no-plots", "--no-progress",
                                "--timeout", "120", *RUNS[wire]], capture_output=True, text=True, timeout=180)
     assert up.returncode == 0, up.stderr[-3000:]
