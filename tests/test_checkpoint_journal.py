@@ -40,11 +40,22 @@ def feed(node, frames) -> None:
             node.core.recorder.fused_map(node.core.frames, "mp", fused(node.core.frames))
 
 
+def saved_at_80(make, frames):
+    """A node fed the first 80 frames and checkpointed once."""
+    node = make()
+    feed(node, frames[:80])
+    node.checkpoints.save(node)
+    return node
+
+
+def reread(tmp_path, cfg) -> dict:
+    """The recorder state that r1's checkpoint in ``tmp_path`` (and its journal) hold."""
+    return checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg)["core"]["recorder"]
+
+
 def test_each_save_appends_only_the_new_rounds_and_read_rebuilds_the_whole_record(run, tmp_path):
     cfg, frames, make = run
-    a = make()
-    feed(a, frames[:80])
-    a.checkpoints.save(a)
+    a = saved_at_80(make, frames)
     first = a.checkpoints.size
     feed(a, frames[80:])
     a.checkpoints.save(a)
@@ -56,7 +67,7 @@ def test_each_save_appends_only_the_new_rounds_and_read_rebuilds_the_whole_recor
     assert a.checkpoints.size > first and journal.stat().st_size == a.checkpoints.size
     head = pickle.loads(checkpoint.path_for(tmp_path, "r1").read_bytes())["core"]["recorder"]
     assert head["local"] == [] and head["fused"] == {"mp": {}}
-    got = checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg)["core"]["recorder"]
+    got = reread(tmp_path, cfg)
     want = a.core.recorder.state_dict()
     assert got["record_steps"] == want["record_steps"] and len(got["local"]) == len(want["local"]) > 2
     for (gi, gx), (wi, wx) in zip(got["local"], want["local"]):
@@ -71,9 +82,7 @@ def test_each_save_appends_only_the_new_rounds_and_read_rebuilds_the_whole_recor
 
 def test_a_new_writer_starts_a_whole_journal_and_removes_the_old_one(run, tmp_path):
     cfg, frames, make = run
-    a = make()
-    feed(a, frames[:80])
-    a.checkpoints.save(a)
+    a = saved_at_80(make, frames)
     old = a.checkpoints.journal
     b = make()
     checkpoint.restore(b, checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg))
@@ -81,20 +90,18 @@ def test_a_new_writer_starts_a_whole_journal_and_removes_the_old_one(run, tmp_pa
     b.checkpoints.save(b)
     assert not old.exists() and b.checkpoints.journal.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r1.ckpt", b.checkpoints.journal.name]
-    got = checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg)["core"]["recorder"]
+    got = reread(tmp_path, cfg)
     assert got["record_steps"] == b.core.recorder.record_steps
 
 
 def test_a_torn_tail_is_ignored_and_a_short_journal_is_refused(run, tmp_path):
     """A crash after the journal append but before the checkpoint leaves bytes the checkpoint does not name."""
     cfg, frames, make = run
-    a = make()
-    feed(a, frames[:80])
-    a.checkpoints.save(a)
+    a = saved_at_80(make, frames)
     steps = list(a.core.recorder.record_steps)
     with open(a.checkpoints.journal, "ab") as fh:
         fh.write(b"\x80\x05torn")
-    assert checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg)["core"]["recorder"]["record_steps"] == steps
+    assert reread(tmp_path, cfg)["record_steps"] == steps
     with open(a.checkpoints.journal, "r+b") as fh:
         fh.truncate(a.checkpoints.size - 3)
     with pytest.raises(checkpoint.CheckpointError, match="journal"):
@@ -103,9 +110,7 @@ def test_a_torn_tail_is_ignored_and_a_short_journal_is_refused(run, tmp_path):
 
 def test_a_failed_save_makes_the_next_one_start_a_whole_new_journal(run, tmp_path, monkeypatch):
     cfg, frames, make = run
-    a = make()
-    feed(a, frames[:80])
-    a.checkpoints.save(a)
+    a = saved_at_80(make, frames)
     feed(a, frames[80:])
     real = checkpoint.write
 
@@ -119,5 +124,5 @@ def test_a_failed_save_makes_the_next_one_start_a_whole_new_journal(run, tmp_pat
     monkeypatch.setattr(checkpoint, "write", real)
     a.checkpoints.save(a)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r1.ckpt", a.checkpoints.journal.name]
-    got = checkpoint.read(checkpoint.path_for(tmp_path, "r1"), cfg)["core"]["recorder"]
+    got = reread(tmp_path, cfg)
     assert got["record_steps"] == a.core.recorder.record_steps

@@ -114,13 +114,18 @@ class Recorder:
                                [dict(e) for e in self.trust_events])
 
     def state_dict(self) -> dict:
-        """Everything recorded, for a checkpoint."""
+        """Everything recorded, for a checkpoint: ``head_state()`` and the per-round history."""
         with self.lock:
-            return {"traj": self.traj.copy(), "step": self.step, "record_steps": list(self.record_steps),
-                    "local": list(self.local), "fused": {m: dict(d) for m, d in self.fused.items()},
-                    "final_local": self.final_local, "duplicates_dropped": self.duplicates_dropped,
-                    "filter_done": self.filter_done, "fusion_done_step": self.fusion_done_step,
-                    "first_fused": dict(self.first_fused), "trust_events": [dict(e) for e in self.trust_events]}
+            return {**self._head(), "record_steps": list(self.record_steps), "local": list(self.local),
+                    "fused": {m: dict(d) for m, d in self.fused.items()}}
+
+    def _head(self) -> dict:
+        """The state without the per-round history (empty lists in its place); call under the lock."""
+        return {"traj": self.traj.copy(), "step": self.step, "record_steps": [], "local": [],
+                "fused": {m: {} for m in self.methods}, "final_local": self.final_local,
+                "duplicates_dropped": self.duplicates_dropped, "filter_done": self.filter_done,
+                "fusion_done_step": self.fusion_done_step, "first_fused": dict(self.first_fused),
+                "trust_events": [dict(e) for e in self.trust_events]}
 
     def history_since(self, mark: tuple[int, int]) -> tuple[dict, tuple[int, int]]:
         """What was recorded at rounds after ``mark`` (``(0, 0)``: all), for an append-only journal.
@@ -135,9 +140,8 @@ class Recorder:
 
     def head_state(self) -> dict:
         """``state_dict()`` without the per-round history (``history_since`` journals it)."""
-        d = self.state_dict()
-        d["record_steps"], d["local"], d["fused"] = [], [], {m: {} for m in self.methods}
-        return d
+        with self.lock:
+            return self._head()
 
     @staticmethod
     def with_history(head: dict, chunks: list[dict]) -> dict:

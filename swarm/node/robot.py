@@ -83,7 +83,8 @@ class RobotNode:
         self.rejoins = 0  # new sessions this process has opened (status extra)
         self.checkpoint_step: int | None = None
         self.checkpoint_ms: float | None = None
-        self.checkpoints = checkpoint.CheckpointWriter(checkpoint.path_for(cfg.state_dir or ".", cfg.robot))
+        self.checkpoints = (checkpoint.CheckpointWriter(checkpoint.path_for(cfg.state_dir, cfg.robot))
+                            if cfg.state_dir else None)  # save_checkpoint runs only with a state dir
         if cfg.resume or restore is not None:
             self._resume(restore)
         if restore is not None:
