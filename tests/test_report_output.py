@@ -13,7 +13,7 @@ from swarm.report.experiment import experiment_figure
 from swarm.report.plots import best_fused, errors_figure, fault_note, map_figure
 from swarm.report.summary import build_metrics
 from swarm.report.table import file_groups, outputs_line, print_summary
-from swarm.report.write import fused_view, write_outputs
+from swarm.report.write import INLINE, fused_view, write_outputs
 from swarm.run.simulate import simulate
 
 
@@ -52,7 +52,7 @@ def test_outputs_line_lists_what_was_written(run, tmp_path):
     for plots in (False, True):
         out = tmp_path / f"plots{plots}"
         out.mkdir()
-        written = write_outputs(res, metrics, out, plots=plots)
+        written = write_outputs(res, metrics, out, INLINE if plots else None)
         assert {p.name for p in written} == {p.name for p in out.iterdir()}
         line = _render(metrics, out, written).strip().splitlines()[-1]
         assert line.startswith(f"outputs in {out}/ (metrics.json, traj_*.tum, map_*.csv, fused_*.csv")

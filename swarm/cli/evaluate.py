@@ -164,9 +164,9 @@ def _write(rec, sc, seed: int, out, plots: bool, plan, flags: dict[str, str]):
     ``feedback`` / ``peer_trust``, as ``cslam up`` writes them); (metrics, files written)."""
     from swarm.node.evaluate import run_result  # noqa: PLC0415  lazy: as in ``run``
     from swarm.report.summary import build_metrics  # noqa: PLC0415  lazy: the report, ~0.1 s
-    from swarm.report.write import write_outputs  # noqa: PLC0415  lazy: as build_metrics
+    from swarm.report.write import INLINE, write_outputs  # noqa: PLC0415  lazy: as build_metrics
 
     res = run_result(rec, sc, seed, plan)
     res.extra = {**res.extra, **flags}
     metrics = build_metrics(res, rec.wall_s)
-    return metrics, write_outputs(res, metrics, out, plots=plots)
+    return metrics, write_outputs(res, metrics, out, INLINE if plots else None)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 from swarm.cli.common import (HelpFormatter, add_feedback_arg, add_unknown_starts_arg, dataset_plan, parse_methods,
@@ -38,6 +39,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     """Run the simulation and write DIR/metrics.json, TUM trajectories, CSV maps and plots."""
+    from swarm.report.painter import Painters  # noqa: PLC0415  lazy: as build_metrics
     from swarm.report.summary import build_metrics  # noqa: PLC0415  lazy: the report, ~0.1 s, `simulate` only
     from swarm.report.write import write_outputs  # noqa: PLC0415  lazy: as build_metrics
     from swarm.run.simulate import simulate  # noqa: PLC0415  lazy: the in-process run, ~0.1 s
@@ -46,16 +48,17 @@ def run(args) -> int:
     sc = p.scenario if p is not None else scenario(args)
     methods = parse_methods(args.fusion, len(sc.robots) < 2)
     out = prepare_dir(args.out)
-    t0 = time.perf_counter()
-    if p is not None:
-        res = run_dataset(args, p, methods)
-    else:
-        with progress_bar(sc.steps, f"{sc.name} seed {args.seed}", args.progress, unit="step") as update:
-            res = simulate(sc, args.seed, methods, association=args.association, progress=update,
-                           feedback=args.feedback, trust=args.trust == "on")
-    wall = time.perf_counter() - t0
-    metrics = build_metrics(res, wall, optimum_blocks(args, sc, p))
-    written = write_outputs(res, metrics, out, plots=not args.no_plots)
+    with contextlib.nullcontext() if args.no_plots else Painters() as painter:  # they import matplotlib meanwhile
+        t0 = time.perf_counter()
+        if p is not None:
+            res = run_dataset(args, p, methods)
+        else:
+            with progress_bar(sc.steps, f"{sc.name} seed {args.seed}", args.progress, unit="step") as update:
+                res = simulate(sc, args.seed, methods, association=args.association, progress=update,
+                               feedback=args.feedback, trust=args.trust == "on")
+        wall = time.perf_counter() - t0
+        metrics = build_metrics(res, wall, optimum_blocks(args, sc, p))
+        written = write_outputs(res, metrics, out, painter)
     print_summary(metrics, out, written)
     return 0
 

@@ -19,7 +19,7 @@ from protocol.errors import ProtocolError
 from swarm.node.collect import run_result as collect_run_result
 from swarm.node.mcap_record import Kind, Origin, read_entries, read_metadata, span_s
 from swarm.report.summary import build_metrics
-from swarm.report.write import write_outputs
+from swarm.report.write import INLINE, write_outputs
 from swarm.run.result import dataset_result
 
 
@@ -116,4 +116,4 @@ def evaluate(rec: Recorded, sc, seed: int, out: Path, plots: bool = True, plan=N
     """Write metrics.json and the other outputs of the recorded run into ``out``; (metrics, files written)."""
     res = run_result(rec, sc, seed, plan)
     metrics = build_metrics(res, rec.wall_s)
-    return metrics, write_outputs(res, metrics, out, plots=plots)
+    return metrics, write_outputs(res, metrics, out, INLINE if plots else None)

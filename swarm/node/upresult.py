@@ -25,7 +25,7 @@ from swarm.node.upwatch import WORLD, LostRobot, Outcome, Watcher
 from swarm.report.files import write_json
 from swarm.report.summary import build_metrics
 from swarm.report.table import print_summary
-from swarm.report.write import write_outputs
+from swarm.report.write import INLINE, write_outputs
 from swarm.run.result import dataset_result
 
 INTERRUPT_BUDGET_S = 1.0  # collection time after Ctrl-C: the nodes must be stopped within 3 s
@@ -113,7 +113,7 @@ def write(res, statuses: dict, wall: float, out: Path, plots: bool,
           optimum: dict | None = None) -> tuple[dict, list]:
     """Write the outputs of ``simulate`` plus status.json and maps.npz; returns (metrics, files written)."""
     metrics = build_metrics(res, wall, optimum)
-    written = write_outputs(res, metrics, out, plots=plots)
+    written = write_outputs(res, metrics, out, INLINE if plots else None)
     write_json(out / "status.json", statuses)
     arrays = {}
     for rid, m in res.final_local.items():

@@ -27,7 +27,8 @@ class FusedView(NamedTuple):
     robot: str
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (imported on first use: ~0.35 s)."""
     import matplotlib  # lazy: matplotlib ~1 s, only when plotting (--no-plots skips it)
 
     matplotlib.use("Agg")
@@ -96,7 +97,7 @@ def map_figure(truth: np.ndarray, traj_est: dict, traj_true: dict, maps: dict,
     """
     from matplotlib.lines import Line2D  # lazy: matplotlib, only when plotting
 
-    plt, faults = _pyplot(), faults or {}
+    plt, faults = pyplot(), faults or {}
     fig, ax = plt.subplots(figsize=(8, 7))  # no constrained layout: it misplaces fixed-aspect axes
     handles = ax.plot(truth[:, 0], truth[:, 1], "*", color="tab:green", ms=9, ls="none", label="true landmarks")
     handles.append(Line2D([], [], color="grey", ls="--", lw=0.8, label="true paths (dashed, robot's colour)"))
@@ -128,7 +129,7 @@ def _series(values) -> np.ndarray:
 
 def errors_figure(curve: dict, rendezvous: int | None = None):
     """x- and y-error curves of every method against the step (paper Figs. 4-5)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True, layout="constrained")
     steps = np.asarray(curve["step"])
     methods = [m for m in curve if m != "step"]
@@ -156,4 +157,4 @@ def plot_errors(path: Path, curve: dict, rendezvous: int | None = None) -> None:
 
 def _save(fig, path: Path) -> None:
     fig.savefig(path, dpi=110, bbox_inches="tight")  # the PNG includes a legend beside the axes
-    _pyplot().close(fig)
+    pyplot().close(fig)

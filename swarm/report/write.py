@@ -4,14 +4,18 @@ from __future__ import annotations
 from pathlib import Path
 
 from swarm.report.files import write_json, write_map_csv, write_tum
-from swarm.report.plots import FusedView, best_fused, fault_note, plot_errors, plot_map
+from swarm.report.painter import InlinePainter, Painter, PlotJob
+from swarm.report.plots import FusedView, best_fused, fault_note
 from swarm.run.simulate import RunResult
 
+INLINE = InlinePainter()
 
-def write_outputs(res: RunResult, metrics: dict, out: Path, plots: bool = True) -> list[Path]:
+
+def write_outputs(res: RunResult, metrics: dict, out: Path, painter: Painter | None = INLINE) -> list[Path]:
     """metrics.json, traj_<id>_{est,gt}.tum, map_<id>.csv, fused_<method>.csv, map.png, errors.png.
 
-    Returns the paths actually written, in that order (no PNGs when ``plots`` is False).
+    painter : draws the PNGs (``swarm.report.painter``: here, or in children started before the
+    run); None writes no PNGs. Returns the paths written, in that order.
     """
     written = [out / "metrics.json"]
     write_json(written[0], metrics)
@@ -30,8 +34,8 @@ def write_outputs(res: RunResult, metrics: dict, out: Path, plots: bool = True) 
             path = out / f"fused_{method}.csv"
             write_map_csv(path, f.ids, f.positions)
             written.append(path)
-    if plots:
-        written += write_plots(res, metrics, out)
+    if painter is not None:
+        written += painter.draw(plot_job(res, metrics, out))
     return written
 
 
@@ -46,13 +50,11 @@ def fused_view(res: RunResult, metrics: dict) -> FusedView | None:
     return FusedView(per_robot[robot].ids, per_robot[robot].positions, method, rmse, robot)
 
 
-def write_plots(res: RunResult, metrics: dict, out: Path) -> list[Path]:
-    """map.png (best fused map, faulty robots marked) and errors.png; returns their paths."""
+def plot_job(res: RunResult, metrics: dict, out: Path) -> PlotJob:
+    """What map.png (best fused map, faulty robots marked) and errors.png draw of a run."""
     maps = {rid: (m.ids, m.xy) for rid, m in res.final_local.items()}
     faults: dict[str, str] = {}
     for f in res.scenario.faults:
         faults[f.robot] = "; ".join(filter(None, (faults.get(f.robot), fault_note(f))))
-    plot_map(out / "map.png", res.scenario.landmarks, res.traj_est, res.traj_true, maps,
-             fused_view(res, metrics), faults)
-    plot_errors(out / "errors.png", metrics["curve"], res.rendezvous_step)
-    return [out / "map.png", out / "errors.png"]
+    return PlotJob(out, res.scenario.landmarks, res.traj_est, res.traj_true, maps, fused_view(res, metrics),
+                   faults, metrics["curve"], res.rendezvous_step)
