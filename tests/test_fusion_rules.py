@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from swarm.core.fusion.rules import RULES, FusionParams, fuse, mp, tmp
+from swarm.core.fusion.rules import RULES, SHARED_FRAME_RULES, FusionParams, fuse, mp, tmp
 from swarm.core.fusion.types import RobotMap, local_estimates, particle_spread
 
+SUMMARY_RULES = sorted(set(RULES) - set(SHARED_FRAME_RULES))  # ddf fuses marginals: tests/test_ddf.py
 TIGHT = FusionParams(tol=1e-10, max_iter=1000)
 
 
@@ -93,7 +94,7 @@ def test_tmp_earlier_robot_weighs_more_in_the_first_median():
     assert np.linalg.norm(tmp1.positions[0] - z_a) < np.linalg.norm(mp1.positions[0] - z_a) - 0.05
 
 
-@pytest.mark.parametrize("name", sorted(RULES))
+@pytest.mark.parametrize("name", SUMMARY_RULES)
 def test_single_robot_landmarks_keep_their_local_estimate(name):
     rng = np.random.default_rng(35)
     a = make_map(rng, "a", [1, 2, 3], rng.uniform(-9, 9, (3, 2)), n=70)
@@ -163,7 +164,7 @@ def test_gm_resists_one_outlier_and_reports_consistent_weights():
     np.testing.assert_allclose(fused.weights[0] @ local, fused.positions[0], atol=1e-6)
 
 
-@pytest.mark.parametrize("name", sorted(RULES))
+@pytest.mark.parametrize("name", SUMMARY_RULES)
 def test_rules_are_invariant_to_robot_order(name):
     rng = np.random.default_rng(40)
     maps = scene(rng, robots=4)
@@ -257,7 +258,7 @@ def test_fuse_dispatch_and_parameter_checks():
         mp([maps[0], maps[0]])  # duplicate robot names
 
 
-@pytest.mark.parametrize("name", sorted(RULES))
+@pytest.mark.parametrize("name", SUMMARY_RULES)
 def test_maps_without_landmarks_fuse_to_an_empty_map(name):
     rng = np.random.default_rng(45)
     empty = make_map(rng, "a", np.zeros(0, dtype=np.int64), np.zeros((0, 2)))

@@ -15,7 +15,8 @@ from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap, local_esti
 from swarm.core.frames import Frame
 from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.params import Params
-from swarm.core.robot import FuseDue, RobotCore, corrected_poses
+from swarm.core.robot import FuseDue, RobotCore
+from swarm.core.smoothing import corrected_poses
 from swarm.core.drift import DriftTrack, control_jacobians
 from swarm.core.smoothing import J, smooth_shift
 from swarm.run.setup import scenario_core

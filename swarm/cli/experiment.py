@@ -66,7 +66,7 @@ def run(args) -> int:
     if args.seeds < 1:
         raise UsageError("--seeds must be >= 1")
     sc = with_starts(scenario_with_params(load(args.scenario, args.steps, args.fuse_every), args), args)
-    methods = parse_methods(args.fusion, len(sc.robots) < 2)
+    methods = parse_methods(args.fusion, sc, args.association)
     out = prepare_dir(args.out)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     records = _collect(sc, methods, seeds, args.jobs, args.progress, args.optimum,

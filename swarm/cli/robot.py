@@ -113,7 +113,7 @@ def config_from_args(args):
     if min(args.checkpoint_every, args.peer_ttl, args.stall_timeout, args.wait_peers, args.world_timeout) < 0:
         raise UsageError("--checkpoint-every, --peer-ttl, --stall-timeout, --wait-peers and --world-timeout "
                          "must be >= 0")
-    methods = parse_methods(args.fusion, len(ids) < 2)
+    methods = parse_methods(args.fusion, sc, args.association if p is None else "id")
     i = ids.index(args.id)
     if p is not None:
         core = dataset_core(dataclasses.replace(p, scenario=sc), i, args.seed, methods, peer_ttl_s=args.peer_ttl,

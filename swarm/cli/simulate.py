@@ -22,7 +22,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                        formatter_class=HelpFormatter)
     p.add_argument("--out", default="out/simulate", help="output directory")
     p.add_argument("--fusion", default="all",
-                   help="comma-separated fusion methods (mp,tmp,mean,best,gm,robust), 'all' or 'none'")
+                   help="comma-separated fusion methods (mp,tmp,mean,best,gm,robust,ddf), 'all' (every one "
+                        "the run can take: ddf needs known starts) or 'none'")
     p.add_argument("--association", choices=[a.value for a in Association], default=Association.ID.value,
                    help="cross-robot landmark association")
     add_feedback_arg(p)
@@ -46,7 +47,7 @@ def run(args) -> int:
 
     p = dataset_plan(args) if args.dataset is not None else None
     sc = p.scenario if p is not None else scenario(args)
-    methods = parse_methods(args.fusion, len(sc.robots) < 2)
+    methods = parse_methods(args.fusion, sc, args.association)
     out = prepare_dir(args.out)
     with contextlib.nullcontext() if args.no_plots else Painters() as painter:  # they import matplotlib meanwhile
         t0 = time.perf_counter()

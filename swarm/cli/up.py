@@ -100,7 +100,7 @@ def _setup(args):
     sc = dataset.scenario if dataset is not None else scenario(args)
     for rid, spec in _faults(args.fault, sc).items():
         sc = with_fault(sc, parse_fault(rid, spec))
-    methods = parse_methods(args.fusion, len(sc.robots) < 2)
+    methods = parse_methods(args.fusion, sc)
     if args.secure is not None:
         _check_secure(args.secure, sc)
     try:

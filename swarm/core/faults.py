@@ -69,7 +69,21 @@ def corrupt(m: RobotMap, fault: Fault, truth: np.ndarray, rng: np.random.Generat
     drift: shifted by (vx, vy) * max(0, step - from_step) [m]; needs ``step``.
     rotate: rotated by angle [rad] about (cx, cy) [m].
     truth : (M, 2) true landmarks (noise only); rng : noise only.
+    A ``condensed`` marginal (the ddf rule's input) has its mean corrupted the same way (after the
+    particles, so they draw the same noise as without it); its information is sent unchanged.
     """
+    out = _corrupted(m, fault, truth, rng, step)
+    if m.condensed is None:
+        return out
+    c = m.condensed
+    cloud = RobotMap(m.robot, np.ones(1), c.ids, c.mean[:, None, :], np.zeros((len(c.ids), 2, 2)),
+                     np.zeros(len(c.ids), np.int64))  # the marginal's mean as a one-particle map
+    moved = _corrupted(cloud, fault, truth, rng, step)
+    return replace(out, condensed=replace(c, mean=moved.positions[:, 0, :].astype(float)))
+
+
+def _corrupted(m: RobotMap, fault: Fault, truth: np.ndarray, rng: np.random.Generator,
+               step: int | None) -> RobotMap:
     if fault.kind is FaultKind.OFFSET:
         return _shifted(m, np.array([fault.dx, fault.dy]))
     if fault.kind is FaultKind.DRIFT:

@@ -23,7 +23,7 @@ from swarm.core.filter import FastSLAM2
 from swarm.core.frame_graph import reexpress_map
 from swarm.core.drift import DriftTrack
 from swarm.core.frames import Frame
-from swarm.core.geometry import wrap_angle
+from swarm.core.fusion.ddf import Condenser
 from swarm.core.fusion.evidence import pair_medians
 from swarm.core.fusion.fuse import TRUST_RULES, Association, Prepared, fuse_prepared, prepare
 from swarm.core.fusion.trust import PeerTrust, TrustEvent, is_trusted
@@ -31,7 +31,7 @@ from swarm.core.fusion.types import FusedMap, RobotMap
 from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.peers import PeerMaps, Stamped
 from swarm.core.record import Recorder
-from swarm.core.smoothing import J, smooth_shift
+from swarm.core.smoothing import corrected_poses, smooth_shift
 from swarm.core.robot_types import CoreConfig, FuseDue, Fused, MapOut, Motion, fault_rng, filter_rng
 
 __all__ = ["CoreConfig", "FuseDue", "Fused", "MapOut", "Memo", "Motion", "Output", "RobotCore", "fault_rng",
@@ -42,21 +42,16 @@ Output = MapOut | FuseDue
 Memo = dict  # (robot, step) inputs -> Fused maps: robots holding equal inputs share one fusion
 
 
-def corrected_poses(pose: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """Poses (N, 3) moved by the correction g = (tx, ty, phi) of ``swarm.core.smoothing``:
-    x + (tx, ty) + phi J x, heading + phi."""
-    out = pose.copy()
-    out[:, :2] += g[:2] + g[2] * pose[:, :2] @ J.T  # x + t + phi J x
-    out[:, 2] = wrap_angle(pose[:, 2] + g[2])
-    return out
-
-
 class RobotCore:
     """One robot (see the module docstring). ``truth()`` gives the true landmarks (M, 2) a noise
-    fault needs; ``clock()`` the time [s] for the lost-peer TTL."""
+    fault needs; ``clock()`` the time [s] for the lost-peer TTL; ``condenser`` the robot's own-data
+    smoother, which the ``ddf`` rule needs (``swarm.run.setup.condenser_for``; None without ddf)."""
 
-    def __init__(self, cfg: CoreConfig, truth: Callable[[], np.ndarray], clock: Callable[[], float]) -> None:
-        self.cfg, self.truth = cfg, truth
+    def __init__(self, cfg: CoreConfig, truth: Callable[[], np.ndarray], clock: Callable[[], float],
+                 condenser: Condenser | None = None) -> None:
+        if "ddf" in cfg.methods and condenser is None:
+            raise ValueError("the ddf rule needs the robot's condenser (swarm.run.setup.condenser_for)")
+        self.cfg, self.truth, self.condenser = cfg, truth, condenser
         motion = UnicycleModel() if cfg.motion is Motion.UNICYCLE else BicycleModel(cfg.params.wheelbase)
         self.filter = FastSLAM2(cfg.params, cfg.start, filter_rng(cfg.seed, cfg.index), motion=motion,
                                 capacity=cfg.capacity)
@@ -81,6 +76,8 @@ class RobotCore:
     def on_frame(self, frame: Frame) -> list[Output]:
         """Apply the next frame (steps in order) and return what it makes the robot send."""
         self.filter.step(frame)
+        if self.condenser is not None:
+            self.condenser.add(frame)
         self.frames += 1
         n = self.frames
         pose = self.filter.pose_estimate()
@@ -89,7 +86,7 @@ class RobotCore:
             self.drift.advance(frame, pose)
         out = self._rounds(n, frame.t)
         if not out and self.cfg.schedule.publishes_after(n):
-            out.append(self._map_out(n, frame.t, self.filter.summary(self.cfg.robot), False))
+            out.append(self._map_out(n, frame.t, self._summary(None), False))
         if n == self.cfg.schedule.frames:
             self._finish()
         return out
@@ -104,12 +101,23 @@ class RobotCore:
         """Publish, record and (if fusing) fuse at every round that follows frame ``n``."""
         out: list[Output] = []
         for step in self.cfg.schedule.rounds_after(n):
-            own = self.filter.summary(self.cfg.robot)
+            own = self._summary(step)
             out.append(self._map_out(step, t, own, True))
             self.recorder.local_map(step, self.filter.local_map())
             if self.cfg.fusing:
                 out.append(FuseDue(step, own))
         return out
+
+    def _summary(self, round_step: int | None) -> RobotMap:
+        """The filter's summary, with the condenser's marginal when fusing with ddf: brought up to
+        date at the run's last round, else as ``Condenser.latest`` gives it (``round_step`` None:
+        a summary between rounds, with the marginal already made)."""
+        own = self.filter.summary(self.cfg.robot)
+        if self.condenser is None:
+            return own
+        c = self.condenser
+        made = c.last if round_step is None else c.exact() if round_step == self.cfg.schedule.last_round else c.latest()
+        return dataclasses.replace(own, condensed=made)
 
     def _map_out(self, step: int, t: float, own: RobotMap, at_round: bool) -> MapOut:
         """The summary of ``step`` as published: corrupted by the fault in force, if any."""
@@ -213,7 +221,8 @@ class RobotCore:
                 "recorder": self.recorder.state_dict(),
                 "trust": self.trust.state_dict() if self.trust is not None else None,
                 "alignment": self.alignment.state_dict() if self.alignment is not None else None,
-                "drift": self.drift.state_dict() if self.drift is not None else None}
+                "drift": self.drift.state_dict() if self.drift is not None else None,
+                "condenser": self.condenser.state_dict() if self.condenser is not None else None}
 
     def load_state_dict(self, d: dict) -> None:
         """Inverse of ``state_dict``."""
@@ -226,6 +235,8 @@ class RobotCore:
             self.alignment.load_state_dict(d["alignment"])
         if self.drift is not None and d.get("drift") is not None:
             self.drift.load_state_dict(d["drift"])
+        if self.condenser is not None and d.get("condenser") is not None:
+            self.condenser.load_state_dict(d["condenser"])
 
 
 def trust_change(ev: TrustEvent) -> dict:

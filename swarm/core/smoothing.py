@@ -32,8 +32,17 @@ from swarm.core.drift import DriftTrack
 from swarm.core.feedback import weighted_information
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap, local_estimates, spread_covariances
 from swarm.core.gauss import inv2
+from swarm.core.geometry import wrap_angle
 
 J = np.array([[0.0, -1.0], [1.0, 0.0]])  # a rotation by +90 degrees: d(R(phi) x)/d phi at phi = 0
+
+
+def corrected_poses(pose: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Poses (N, 3) moved by the correction g = (tx, ty, phi): x + (tx, ty) + phi J x, heading + phi."""
+    out = pose.copy()
+    out[:, :2] += g[:2] + g[2] * pose[:, :2] @ J.T  # x + t + phi J x
+    out[:, 2] = wrap_angle(pose[:, 2] + g[2])
+    return out
 
 
 def peer_estimates(own: str, maps: dict[str, RobotMap], fused: FusedMap,

@@ -40,7 +40,7 @@ import zenoh
 from protocol import keys
 from protocol.codec import encode
 from protocol.results import result as result_key
-from swarm.core.robot import FuseDue, RobotCore
+from swarm.core.robot import FuseDue
 from swarm.node import checkpoint
 from swarm.node.config import REALTIME, Pace, RobotConfig
 from swarm.node.events import Event, GraphIn, PeerMapIn, PeerToken, QueryIn, QueryKind, WorldProbeReply, WorldToken
@@ -52,7 +52,7 @@ from swarm.node.log import log
 from swarm.node.record import result_message
 from swarm.node.rejoin import RejoinPolicy, StallWatch, WorldWatch
 from swarm.node.status import Counters, robot_status
-from swarm.run.setup import scenario_core
+from swarm.run.setup import make_core, scenario_core
 
 
 class RobotNode:
@@ -68,7 +68,7 @@ class RobotNode:
         self.stop = threading.Event()
         self.counters = Counters(self.name)
         self.link = RobotLink(session, cfg, self.counters)
-        self.core = RobotCore(cfg.core, self.link.truth_landmarks, time.monotonic)
+        self.core = make_core(cfg.core, self.link.truth_landmarks, time.monotonic)
         self.inbox = PeerInbox(cfg, self.core, self.counters)
         self.fusion = FusionWorker(cfg, self.core, self.link.put_fused, self.stop, self.inbox.graphs,
                                    ask=lambda: self.link.ask_peer_maps(self.control_q))

@@ -14,10 +14,9 @@ from sim.dataset_plan import FUSE_EVERY_S, MRCLAM_PARAMS, DatasetPlan, plan
 from swarm.core.feedback import Feedback
 from swarm.core.fusion.types import FusionParams
 from swarm.core.params import Params
-from swarm.core.robot import RobotCore
 from swarm.run.delivery import Delivery
 from swarm.run.result import RunResult, build_run_result, dataset_result
-from swarm.run.setup import dataset_core
+from swarm.run.setup import dataset_core, make_core
 
 
 def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParams = FusionParams(), seed: int = 1,
@@ -26,7 +25,7 @@ def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParam
     """Run the cores over plan ``p``; progress gets the percentage of frames done; trust : as
     ``swarm.run.simulate.simulate``."""
     sc = p.scenario
-    cores = {r.id: RobotCore(dataset_core(p, i, seed, methods, fusion, feedback=feedback, trust=trust),
+    cores = {r.id: make_core(dataset_core(p, i, seed, methods, fusion, feedback=feedback, trust=trust),
                              lambda: sc.landmarks,
                              lambda: 0.0)
              for i, r in enumerate(sc.robots)}

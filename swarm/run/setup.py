@@ -8,28 +8,50 @@ and the constants it uses (``swarm.core.peers.PEER_TTL_S``), the nodes' in
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from sim.dataset_plan import DatasetPlan
-from sim.scenario import Scenario
+from sim.scenario import Scenario, ScenarioError
 from swarm.core.feedback import Feedback
 from swarm.core.fusion.fuse import Association
 from swarm.core.fusion.trust import TrustParams
-from swarm.core.fusion.rules import RULES
+from swarm.core.fusion.rules import RULES, SHARED_FRAME_RULES
 from swarm.core.fusion.types import FusionParams
+from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.peers import PEER_TTL_S
-from swarm.core.robot import CoreConfig, Motion
+from swarm.core.robot import CoreConfig, Motion, RobotCore
 from swarm.core.schedule import RoundSchedule
+from swarm.run.condense import SoloSmoother
 
 
-def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
-    """``methods`` as a tuple; ValueError naming an unknown one."""
+def check_methods(methods: Sequence[str], known_starts: bool = True,
+                  association: Association = Association.ID) -> tuple[str, ...]:
+    """``methods`` as a tuple; ValueError naming an unknown one; ScenarioError (bad input) for ddf
+    where it cannot run: its marginals are in the robots' shared start frame, on the true ids."""
     unknown = [m for m in methods if m not in RULES]
     if unknown:
         raise ValueError(f"unknown fusion method {unknown[0]!r} (known: {', '.join(RULES)})")
+    for m in set(methods) & set(SHARED_FRAME_RULES):
+        if not known_starts:
+            raise ScenarioError(f"the {m} rule needs known starts (its marginals are in the shared start frame)")
+        if Association(association) is not Association.ID:
+            raise ScenarioError(f"the {m} rule needs --association id (its marginals are on the landmark ids)")
     return tuple(methods)
+
+
+def make_core(cfg: CoreConfig, truth: Callable[[], np.ndarray], clock: Callable[[], float]) -> RobotCore:
+    """``RobotCore(cfg, truth, clock)`` with its condenser when it fuses with ddf."""
+    return RobotCore(cfg, truth, clock, condenser_for(cfg))
+
+
+def condenser_for(cfg: CoreConfig) -> SoloSmoother | None:
+    """The robot's own-data smoother when it fuses with ddf (``swarm.run.condense``), else None."""
+    if "ddf" not in cfg.methods:
+        return None
+    motion = UnicycleModel() if cfg.motion is Motion.UNICYCLE else BicycleModel(cfg.params.wheelbase)
+    return SoloSmoother(cfg.start, cfg.params, motion)
 
 
 def scenario_core(sc: Scenario, index: int, seed: int, methods: Sequence[str] = (),
@@ -42,8 +64,9 @@ def scenario_core(sc: Scenario, index: int, seed: int, methods: Sequence[str] = 
     spec = sc.robots[index]
     schedule = RoundSchedule.periodic(sc.steps, sc.params.fuse_every, publish_every)
     start = spec.start if sc.known_starts else np.zeros(3)
-    return CoreConfig(spec.id, index, start, sc.params, seed, schedule, check_methods(methods), fusion,
-                      Association(association), sc.faults, Motion.BICYCLE, len(sc.landmarks), len(sc.robots),
+    return CoreConfig(spec.id, index, start, sc.params, seed, schedule,
+                      check_methods(methods, sc.known_starts, association), fusion, Association(association),
+                      sc.faults, Motion.BICYCLE, len(sc.landmarks), len(sc.robots),
                       peer_ttl_s, Feedback(feedback), TrustParams() if trust else None, sc.known_starts)
 
 
@@ -58,6 +81,6 @@ def dataset_core(p: DatasetPlan, index: int, seed: int, methods: Sequence[str] =
     rp = p.robot[spec.id]
     schedule = RoundSchedule.planned(rp.frames, rp.rounds_after, rp.last_round)
     start = spec.start if sc.known_starts else np.zeros(3)
-    return CoreConfig(spec.id, index, start, sc.params, seed, schedule, check_methods(methods), fusion,
-                      Association.ID, sc.faults, Motion.UNICYCLE, len(sc.landmarks), len(sc.robots), peer_ttl_s,
+    return CoreConfig(spec.id, index, start, sc.params, seed, schedule, check_methods(methods, sc.known_starts),
+                      fusion, Association.ID, sc.faults, Motion.UNICYCLE, len(sc.landmarks), len(sc.robots), peer_ttl_s,
                       Feedback(feedback), TrustParams() if trust else None, sc.known_starts)

@@ -20,7 +20,7 @@ from swarm.core.fusion.types import FusionParams
 from swarm.core.robot import RobotCore
 from swarm.run.delivery import Delivery
 from swarm.run.result import RunResult, build_run_result
-from swarm.run.setup import scenario_core
+from swarm.run.setup import make_core, scenario_core
 
 
 def association_report(cores: dict[str, RobotCore], mode: Association) -> dict | None:
@@ -49,8 +49,8 @@ def simulate(scenario: Scenario, seed: int, methods: Sequence[str] = (),
     """
     association = Association(association)
     world = World(scenario, seed)
-    cores = {r.id: RobotCore(scenario_core(scenario, i, seed, methods, fusion, association, feedback=feedback,
-                                                   trust=trust),
+    cores = {r.id: make_core(scenario_core(scenario, i, seed, methods, fusion, association, feedback=feedback,
+                                           trust=trust),
                              lambda: scenario.landmarks, lambda: 0.0) for i, r in enumerate(scenario.robots)}
     delivery = Delivery(cores, scenario.comm_range)
     true = {rid: np.empty((scenario.steps + 1, 3)) for rid in cores}

@@ -24,13 +24,14 @@ import numpy as np
 
 from swarm.core.fusion import baselines
 from swarm.core.fusion.baselines import best, gm, mean, robust_keep, row_median, time_weights
+from swarm.core.fusion.ddf import ddf
 from swarm.core.fusion.stack import Stack, fused_map, stack_maps
 from swarm.core.fusion.trust import TrustState, admissible_maps, is_trusted
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 
 Rule = Callable[..., FusedMap]  # rule(maps, params, stack=None) -> FusedMap
 
-__all__ = ["FusionParams", "RULES", "Rule", "fuse", "mp", "tmp", "robust", "agrees_with_trusted",
+__all__ = ["FusionParams", "RULES", "Rule", "SHARED_FRAME_RULES", "fuse", "mp", "tmp", "robust", "agrees_with_trusted",
            "mp_initial_weights", "tmp_initial_weights"]
 
 
@@ -187,8 +188,9 @@ def _same_maps(admitted: Sequence[RobotMap], maps: Sequence[RobotMap]) -> bool:
     return len(admitted) == len(ordered) and all(a is b for a, b in zip(admitted, ordered))
 
 
+SHARED_FRAME_RULES = ("ddf",)  # need known starts and id association (``swarm.run.setup.check_methods``)
 RULES: dict[str, Rule] = {"mp": mp, "tmp": tmp, "mean": mean, "best": best, "gm": gm,
-                          "robust": robust}
+                          "robust": robust, "ddf": ddf}
 
 
 def fuse(maps: Sequence[RobotMap], method: str = "mp",

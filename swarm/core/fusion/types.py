@@ -14,6 +14,27 @@ import numpy as np
 
 
 @dataclass(frozen=True)
+class Condensed:
+    """What a robot's own data says about its landmarks (the ``ddf`` rule's input).
+
+    ids : (L,) int64 landmark ids, sorted, unique; mean : (L, 2) [m]; info : (2L, 2L) the
+    information matrix [1/m^2] of their joint Gaussian marginal, landmark by landmark
+    ((x, y) of ids[0] first), symmetric. Made by ``swarm.run.condense.SoloSmoother``.
+    """
+
+    ids: np.ndarray
+    mean: np.ndarray
+    info: np.ndarray
+
+    def __post_init__(self) -> None:
+        """Check that the shapes agree."""
+        ell = len(self.ids)
+        if self.mean.shape != (ell, 2) or self.info.shape != (2 * ell, 2 * ell):
+            raise ValueError(f"condensed marginal: mean {self.mean.shape} / info {self.info.shape} "
+                             f"do not match L={ell}")
+
+
+@dataclass(frozen=True)
 class RobotMap:
     """One robot's landmark particle summary, as published on the wire.
 
@@ -23,6 +44,8 @@ class RobotMap:
     positions : (L, N, 2) per-particle landmark positions [m] (float32 or float64).
     covariances : (L, 2, 2) particle-weighted mean of the per-particle covariances [m^2].
     first_seen : (L,) int64 step at which this robot first observed each landmark.
+    condensed : its own data's marginal over its landmarks (``Condensed``; the ``ddf`` rule),
+        None when the run does not fuse with ddf.
     """
 
     robot: str
@@ -31,6 +54,7 @@ class RobotMap:
     positions: np.ndarray
     covariances: np.ndarray
     first_seen: np.ndarray
+    condensed: Condensed | None = None
 
     def __post_init__(self) -> None:
         """Coerce ids/first_seen to int64 and check that the shapes agree."""
