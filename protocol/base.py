@@ -161,3 +161,21 @@ class Message(BaseModel):
 
     def _check(self) -> None:
         return None
+
+
+def check_marginal(msg) -> None:
+    """The ddf marginal of a MapSummary / MapUpdate: none of marginal_ids (M,), marginal_mean (M, 2)
+    [m] and marginal_info (K, K) [1/m^2], or all three with K = 2M, ids sorted unique >= 0 and the
+    information symmetric with a positive diagonal."""
+    parts = (msg.marginal_ids, msg.marginal_mean, msg.marginal_info)
+    if all(a is None for a in parts):
+        return
+    if any(a is None for a in parts):
+        fail(SCHEMA, "marginal_ids, marginal_mean and marginal_info come together")
+    ids, info = msg.marginal_ids, msg.marginal_info
+    if info.shape != (2 * len(ids), 2 * len(ids)):
+        fail(SCHEMA, f"marginal_info is {info.shape}, not 2M x 2M for M={len(ids)}")
+    if (ids < 0).any() or (np.diff(ids) <= 0).any():
+        fail(SCHEMA, "marginal_ids must be sorted, unique and >= 0")
+    if not np.array_equal(info, info.T) or (np.diag(info) <= 0).any():
+        fail(SCHEMA, "marginal_info must be symmetric with a positive diagonal")

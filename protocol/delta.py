@@ -93,7 +93,7 @@ class MapEncoder:
         ids, first_seen = np.asarray(m.ids, np.int64), np.asarray(m.first_seen, np.int64)
         head = {"robot": self.robot, "step": step, "seq": seq, "t": float(t), "epoch": self.epoch,
                 "pose": np.asarray(pose, np.float64), "weights": np.asarray(m.weights, np.float64),
-                "frame": self.frame}
+                "frame": self.frame, **marginal_fields(m)}
         full = _update(head, ids, first_seen, c)
         n = len(head["weights"])
         positions, _ = expand(c, n)
@@ -189,4 +189,14 @@ class MapDecoder:
 def _summary(u: MapUpdate, ids, first_seen, positions, cov) -> MapSummary:
     """The MapSummary of update ``u``'s header with these landmarks."""
     return MapSummary(robot=u.robot, step=u.step, seq=u.seq, t=u.t, pose=u.pose, weights=u.weights,
-                      ids=ids, first_seen=first_seen, positions=positions, covariances=cov, frame=u.frame)
+                      ids=ids, first_seen=first_seen, positions=positions, covariances=cov, frame=u.frame,
+                      marginal_ids=u.marginal_ids, marginal_mean=u.marginal_mean, marginal_info=u.marginal_info)
+
+
+def marginal_fields(m: RobotMap) -> dict:
+    """The marginal_* fields of a message carrying summary ``m`` (empty without a condensed marginal)."""
+    c = m.condensed
+    if c is None:
+        return {}
+    return {"marginal_ids": np.asarray(c.ids, np.int64), "marginal_mean": np.asarray(c.mean, np.float64),
+            "marginal_info": np.asarray(c.info, np.float64)}

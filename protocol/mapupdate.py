@@ -15,7 +15,7 @@ from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 
-from protocol.base import ArraySpec, Message, fail
+from protocol.base import ArraySpec, Message, check_marginal, fail
 from protocol.compact import MAX_EXP, RAW, Compact, distinct_positions, expand
 from protocol.errors import BAD_WEIGHTS, NON_FINITE, SCHEMA, SHAPE
 from protocol.messages import WEIGHT_SUM_TOL, MapFrame, Name, Uint
@@ -23,8 +23,8 @@ from protocol.messages import WEIGHT_SUM_TOL, MapFrame, Name, Uint
 __all__ = ["MapUpdate"]
 
 
-def _arr(dtype: str, *dims: str | int):
-    return Annotated[np.ndarray, ArraySpec(dtype, dims)]
+def _arr(dtype: str, *dims: str | int, nullable: bool = False):
+    return Annotated[np.ndarray, ArraySpec(dtype, dims, nullable)]
 
 
 def _sorted_ids(ids: np.ndarray, what: str) -> None:
@@ -68,6 +68,9 @@ class MapUpdate(Message):
     raw: _arr("float32", "V", 2)
     dropped: _arr("int64", "D")
     frame: MapFrame = "shared"  # as ``MapSummary.frame``
+    marginal_ids: _arr("int64", "M", nullable=True) = None  # the ddf marginal, as ``MapSummary``'s:
+    marginal_mean: _arr("float64", "M", 2, nullable=True) = None  # whole in every update, full or delta
+    marginal_info: _arr("float64", "K", "K", nullable=True) = None
 
     #: the codec bounds L * N * 2 (the expanded positions) by ``Limits.max_array_elems``
     expands: ClassVar[tuple[str | int, ...]] = ("L", "N", 2)
@@ -87,6 +90,7 @@ class MapUpdate(Message):
         return expand(self.compact, len(self.weights))
 
     def _check(self) -> None:
+        check_marginal(self)
         w = self.weights
         if w.size == 0 or (w <= 0).any() or abs(float(w.sum()) - 1.0) > WEIGHT_SUM_TOL:
             fail(BAD_WEIGHTS, "particle weights must be > 0 and sum to 1")

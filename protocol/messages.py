@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field, StringConstraints, field_validator
 
 from protocol.errors import BAD_WEIGHTS, SCHEMA
-from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, fail
+from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, check_marginal, fail
 from swarm.core.frames import Frame
 
 __all__ = [
@@ -97,6 +97,8 @@ class MapSummary(Message):
     positions (L, N, 2) float32 per-particle landmark xy [m];
     covariances (L, 2, 2) float32 particle-weighted mean covariance [m^2]. L may be 0.
     seq >= 0 strictly increasing per robot (checked by ``protocol.guard``); frame : ``MapFrame``.
+    marginal_ids / marginal_mean / marginal_info : the ddf rule's condensed marginal of the robot's
+    own data (``swarm.core.fusion.types.Condensed``; ``check_marginal``), None without ddf.
     """
 
     kind: Literal["map_summary"] = "map_summary"
@@ -111,8 +113,12 @@ class MapSummary(Message):
     positions: _arr("float32", "L", "N", 2)
     covariances: _arr("float32", "L", 2, 2)
     frame: MapFrame = "shared"
+    marginal_ids: _arr("int64", "M", nullable=True) = None
+    marginal_mean: _arr("float64", "M", 2, nullable=True) = None
+    marginal_info: _arr("float64", "K", "K", nullable=True) = None
 
     def _check(self) -> None:
+        check_marginal(self)
         w = self.weights
         if w.size == 0 or (w <= 0).any() or abs(float(w.sum()) - 1.0) > WEIGHT_SUM_TOL:
             fail(BAD_WEIGHTS, "particle weights must be > 0 and sum to 1")

@@ -31,6 +31,14 @@ def farr(rng: np.random.Generator, *shape: int, dtype=np.float64) -> np.ndarray:
     return rng.normal(size=shape).astype(dtype)
 
 
+def marginal(rng: np.random.Generator, m: int) -> dict:
+    """A MapSummary's ddf marginal over m landmarks: sorted ids, means, a symmetric information matrix."""
+    a = rng.normal(size=(2 * m, 2 * m))
+    info = a @ a.T + np.eye(2 * m)
+    return {"marginal_ids": np.sort(rng.choice(1000, size=m, replace=False)).astype(np.int64),
+            "marginal_mean": farr(rng, m, 2), "marginal_info": 0.5 * (info + info.T)}
+
+
 @st.composite
 def messages(draw) -> Message:
     """A random valid message of any kind (small sizes, seeded numpy content)."""
@@ -47,7 +55,8 @@ def messages(draw) -> Message:
         lambda: MapSummary(robot=robot, step=step, seq=seq, t=draw(finite), pose=farr(rng, 3),
                            weights=w / w.sum(), ids=ids, first_seen=rng.integers(0, l + 1, l),
                            positions=farr(rng, l, n, 2, dtype=np.float32),
-                           covariances=farr(rng, l, 2, 2, dtype=np.float32)),
+                           covariances=farr(rng, l, 2, 2, dtype=np.float32),
+                           **(marginal(rng, k) if draw(st.booleans()) else {})),
         lambda: FusedMapMessage(robot=robot, step=step, seq=seq, method="tmp", ids=ids,
                          positions=farr(rng, l, 2), robots=robots,
                          weights=rng.uniform(0, 1, (l, len(robots))), round_ms=abs(draw(finite))),
@@ -188,7 +197,8 @@ SHAPE_CASES = {  # kind -> (field, axis) pairs whose size is tied to other field
     "sensor_frame": [("z", 0), ("ids", 0), ("control", 0)],
     "map_summary": [("weights", 0), ("ids", 0), ("first_seen", 0), ("positions", 0),
                     ("positions", 1), ("positions", 2), ("covariances", 0), ("covariances", 1),
-                    ("pose", 0)],
+                    ("pose", 0), ("marginal_ids", 0), ("marginal_mean", 0), ("marginal_mean", 1),
+                    ("marginal_info", 1)],
     "fused_map": [("ids", 0), ("positions", 0), ("weights", 0), ("weights", 1)],
     "ground_truth": [("landmarks", 0), ("landmarks", 1), ("poses", 0), ("poses", 1)],
     # map_update: N (weights) is tied to counts/runs by value, not shape (tests/test_compact_fuzz.py)
@@ -203,6 +213,8 @@ SHAPE_CASES = {  # kind -> (field, axis) pairs whose size is tied to other field
 def test_mismatched_shapes_and_dtypes(msg, grow):
     fields = raw(msg)
     for name, axis in SHAPE_CASES.get(msg.kind, []):
+        if fields.get(name) is None:  # an optional array the message does not carry (a ddf marginal)
+            continue
         a = arr(fields[name])
         shape = list(a.shape)
         shape[axis] += grow

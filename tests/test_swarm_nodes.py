@@ -42,13 +42,13 @@ def test_up_lockstep_equals_simulate(tmp_path):
     out = tmp_path / "up"
     proc = subprocess.Popen(CLI + ["up", "--scenario", "paper-square", "--seed", "3", "--pace", "lockstep",
                                    "--steps", "600", "--out", str(out), "--no-plots", "--no-progress",
-                                   "--timeout", "60"], stderr=subprocess.PIPE, text=True)
+                                   "--fusion", "mp,tmp,ddf", "--timeout", "60"], stderr=subprocess.PIPE, text=True)
     try:
         _, err = proc.communicate(timeout=90)
     finally:
         _kill_all([proc])
     assert proc.returncode == 0, err
-    res = simulate(load_scenario("paper-square", 600), 3, ["mp", "tmp"])
+    res = simulate(load_scenario("paper-square", 600), 3, ["mp", "tmp", "ddf"])  # ddf: the marginals on the wire
     got = np.load(out / "maps.npz")
     for rid, m in res.final_local.items():
         assert np.array_equal(got[f"local_{rid}_ids"], m.ids)

@@ -19,7 +19,7 @@ from protocol.errors import DUPLICATE, ProtocolError
 from protocol.guard import Admission
 from protocol.mapupdate import MapUpdate
 from protocol.messages import CommGraph, MapSummary, map_frame
-from swarm.core.fusion.types import RobotMap
+from swarm.core.fusion.types import Condensed, RobotMap
 from swarm.core.robot import RobotCore
 from swarm.node.config import RobotConfig
 from swarm.node.events import GraphIn, PeerMapIn, PeerToken
@@ -84,8 +84,9 @@ class PeerInbox:
             self._resolve_pending()
 
     def _keep(self, m: MapSummary) -> None:
+        marginal = None if m.marginal_ids is None else Condensed(m.marginal_ids, m.marginal_mean, m.marginal_info)
         self.core.on_peer_map(m.robot, m.step, RobotMap(m.robot, m.weights, m.ids, m.positions,
-                                                        m.covariances, m.first_seen))
+                                                        m.covariances, m.first_seen, marginal))
 
     def take_graph(self, event: GraphIn) -> None:
         """Admit the world's CommGraph of a step, then decide the peer maps waiting for it."""
