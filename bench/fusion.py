@@ -44,7 +44,7 @@ import stack_oracle  # noqa: E402
 
 from swarm.core.fusion import baselines as baselines_module  # noqa: E402
 from swarm.core.fusion import rules as rules_module  # noqa: E402
-from swarm.core.fusion.rules import RULES, FusionParams  # noqa: E402
+from swarm.core.fusion.rules import RULES, SHARED_FRAME_RULES, FusionParams  # noqa: E402
 from swarm.core.fusion.types import RobotMap  # noqa: E402
 
 ROBOT_COUNTS = (2, 5)
@@ -153,6 +153,8 @@ def table(title: str, maps: dict[int, list[RobotMap]], repeats: int) -> None:
     print(f"{'rule':8s}" + "".join(f"{f'{c} robots':>18s}{'oracle':>8s}{'k/oracle':>10s}" for c in maps))
     largest = 0.0
     for name, rule in RULES.items():
+        if name in SHARED_FRAME_RULES:  # ddf fuses the robots' marginals, which these maps lack
+            continue
         cells = [time_rule(rule, m, params, repeats) for m in maps.values()]
         largest = max([largest] + [diff for *_, diff in cells])
         print(f"{name:8s}" + "".join(f"{f'{wall:7.2f} ({cpu:.2f})':>18s}{oracle:8.2f}{ratio:10.2f}"

@@ -86,10 +86,12 @@ def robot_map(s: MapSummary) -> RobotMap:
 def fused_difference(a: dict[str, RobotMap], b: dict[str, RobotMap],
                      params: FusionParams = FusionParams()) -> dict[str, float]:
     """Per rule, the largest distance [m] between the fused landmarks of maps ``a`` and ``b`` (inf: ids differ)."""
-    from swarm.core.fusion.rules import RULES
+    from swarm.core.fusion.rules import RULES, SHARED_FRAME_RULES
 
     out = {}
     for name, rule in RULES.items():
+        if name in SHARED_FRAME_RULES:  # ddf fuses the robots' marginals, which the wire carries whole
+            continue
         fa, fb = rule(list(a.values()), params), rule(list(b.values()), params)
         same = np.array_equal(fa.ids, fb.ids)
         out[name] = (float(np.linalg.norm(fa.positions - fb.positions, axis=1).max(initial=0.0)) if same

@@ -71,11 +71,12 @@ class CoreConfig:
 
     @property
     def feedback_method(self) -> str | None:
-        """The rule whose fused map is folded back: ``ddf`` if it runs (its inputs never hold what
-        feedback moved), else ``robust`` if it runs, else the first method."""
+        """The rule whose fused map is folded back: ``robust`` if it runs, else the first method
+        (``--fusion ddf`` feeds ddf back; with robust beside it, robust, which MRCLAM needs: ddf's
+        map there is 2.2x the optimum and folding it back made the local maps 0.85 m, not 0.23)."""
         if self.feedback is Feedback.OFF or not self.methods:
             return None
-        return next((m for m in ("ddf", "robust") if m in self.methods), self.methods[0])
+        return "robust" if "robust" in self.methods else self.methods[0]
 
     @property
     def honest(self) -> bool:
