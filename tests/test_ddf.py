@@ -10,7 +10,7 @@ from swarm.core.fusion.ddf import combine, ddf
 from swarm.core.fusion.fuse import Association
 from swarm.core.fusion.types import Condensed, RobotMap
 from swarm.core.robot import RobotCore
-from swarm.run.condense import FLOOR, SoloSmoother
+from swarm.run.condense import FLOOR, SoloSmoother, arrays_to_frames, frames_to_arrays
 from swarm.run.optimum import robot_tracks, scenario_problem
 from swarm.run.optimum_graph import SolveOptions
 from swarm.run.optimum_solve import batch_map
@@ -134,6 +134,16 @@ def test_a_restored_smoother_makes_the_same_marginal():
     assert np.array_equal(ca.ids, cb.ids)
     np.testing.assert_allclose(cb.mean, ca.mean, atol=1e-6)
     np.testing.assert_allclose(cb.info, ca.info, rtol=1e-4, atol=1e-6 * np.abs(ca.info).max())
+
+
+def test_the_kept_frames_come_back_as_they_were():
+    sc = load("paper-square", 300)
+    frames, _, _, _ = scenario_problem(sc, 1)
+    back = arrays_to_frames(frames_to_arrays(frames["r2"], "r2"))
+    assert len(back) == len(frames["r2"]) and any(len(f.ids) for f in back)
+    for a, b in zip(frames["r2"], back):
+        assert (a.robot, a.step, a.t, a.dt, a.observed) == (b.robot, b.step, b.t, b.dt, b.observed)
+        assert np.array_equal(a.control, b.control) and np.array_equal(a.z, b.z) and np.array_equal(a.ids, b.ids)
 
 
 def test_a_marginal_gtsam_refuses_keeps_the_last_one(monkeypatch):

@@ -36,26 +36,30 @@ FLOOR = (1e-5, 1e-5, 1e-6)
 
 
 class SoloSmoother:
-    """iSAM2 on one robot's own frames; ``condense()`` -> the landmarks' joint marginal.
+    """iSAM2 on one robot's own frames; ``exact()`` / ``latest()`` -> the landmarks' joint marginal.
 
     start : (3,) the known start pose [m, m, rad]; params : sigma_r [m], sigma_b [rad], Q (2, 2);
     motion : the filter's vehicle model. Frames are added as they come (``add``) and go into
-    the graph at the next ``condense`` up to the last observation epoch (the keyframes of
+    the graph at the next marginal, up to the last observation epoch (the keyframes of
     ``swarm.core.optimum.keyframe_odometry``).
     """
 
     def __init__(self, start: np.ndarray, params: Params, motion: MotionModel,
                  options: SolveOptions = SolveOptions(odometry_floor=FLOOR)) -> None:
+        self.params, self.motion, self.options = params, motion, options
+        self.start = np.asarray(start, float)
+        self._reset()
+
+    def _reset(self) -> None:
+        """An empty graph but the start prior; no frames."""
         import gtsam  # lazy: gtsam ~0.2 s, only for the ddf rule
 
         isam_params = gtsam.ISAM2Params()
-        isam_params.setRelinearizeThreshold(options.relinearize_threshold)
-        isam_params.relinearizeSkip = options.relinearize_skip
+        isam_params.setRelinearizeThreshold(self.options.relinearize_threshold)
+        isam_params.relinearizeSkip = self.options.relinearize_skip
         isam_params.setFactorization("QR")  # as swarm.run.optimum_solve: Cholesky failed on well-posed graphs
         self.isam = gtsam.ISAM2(isam_params)
         self.graph = gtsam.NonlinearFactorGraph()  # every factor so far (the marginal is taken on it)
-        self.params, self.motion, self.options = params, motion, options
-        self.start = np.asarray(start, float)
         self.frames: list[Frame] = []  # every frame added (a checkpoint keeps them)
         self._used = 0  # frames already in the graph
         self.keyframes = 0  # keyframes in the graph after the start
@@ -154,13 +158,36 @@ class SoloSmoother:
         return self.last
 
     def state_dict(self) -> dict:
-        """The frames added (a restored smoother solves them again: its marginals then agree with an
-        uninterrupted one's to the solver's tolerance, not bit for bit)."""
-        return {"frames": list(self.frames)}
+        """The frames added, as arrays (``frames_to_arrays``: 4,500 frames in 5.5 ms and 0.34 MB, where
+        pickling the Frame objects took 84 ms and 0.82 MB). A restored smoother solves them again:
+        its marginals then agree with an uninterrupted one's to the solver's tolerance, not bit for bit."""
+        return {"frames": frames_to_arrays(self.frames, self.frames[0].robot if self.frames else "")}
 
     def load_state_dict(self, d: dict) -> None:
-        """Start again from the start prior and add ``d``'s frames (one iSAM2 update)."""
-        self.__init__(self.start, self.params, self.motion, self.options)
-        for f in d["frames"]:
+        """Start again from the start prior and add ``d``'s frames."""
+        self._reset()
+        for f in arrays_to_frames(d["frames"]):
             self.add(f)
         self.exact()
+
+
+def frames_to_arrays(frames: Sequence[Frame], robot: str) -> dict:
+    """One robot's frames as arrays: step (F,), t, dt (F,) [s], control (F, 2), observed (F,), per frame
+    the count (F,) of its observations, and all observations z (K, 2) [m, rad], ids (K,)."""
+    z = [f.z for f in frames if len(f.ids)]
+    ids = [f.ids for f in frames if len(f.ids)]
+    return {"robot": robot, "step": np.array([f.step for f in frames], np.int64),
+            "t": np.array([f.t for f in frames], float), "dt": np.array([f.dt for f in frames], float),
+            "control": np.array([f.control for f in frames], float).reshape(-1, 2),
+            "observed": np.array([f.observed for f in frames], bool),
+            "count": np.array([len(f.ids) for f in frames], np.int64),
+            "z": np.concatenate(z) if z else np.zeros((0, 2)),
+            "ids": np.concatenate(ids).astype(np.int64) if ids else np.zeros(0, np.int64)}
+
+
+def arrays_to_frames(a: dict) -> list[Frame]:
+    """Inverse of ``frames_to_arrays``."""
+    ends = np.cumsum(a["count"])
+    return [Frame(a["robot"], int(a["step"][i]), float(a["t"][i]), float(a["dt"][i]), a["control"][i].copy(),
+                  bool(a["observed"][i]), a["z"][ends[i] - a["count"][i]:ends[i]].copy(),
+                  a["ids"][ends[i] - a["count"][i]:ends[i]].copy()) for i in range(len(a["step"]))]

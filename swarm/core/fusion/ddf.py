@@ -7,7 +7,7 @@ z = (sum_c Lambda_c)^-1 sum_c Lambda_c mu_c over every robot of the round that s
 Lambda_c placed on the round's landmark axis). With known starts that is the centralised batch
 MAP of the landmarks up to linearisation at each robot's own estimate (docs/design.md, "ddf").
 No robot's estimate is counted twice: a robot's marginal holds its own data only, whatever
-feedback moved its filter. A robot weight of a landmark is its share of the trace of the
+feedback moved its filter. A robot's weight for a landmark is its share of the trace of the
 landmark's information. Maps without a marginal take no part; no robust gate (like mp, tmp).
 """
 from __future__ import annotations
@@ -56,8 +56,8 @@ def combine(parts: Sequence[Condensed]) -> tuple[np.ndarray, np.ndarray, np.ndar
         axis = np.stack((2 * rows, 2 * rows + 1), axis=1).reshape(-1)
         lam[np.ix_(axis, axis)] += p.info  # P_c Lambda_c P_c^T
         eta[axis] += p.info @ p.mean.reshape(-1)  # P_c Lambda_c mu_c
-        share[rows, c] = p.info[np.arange(0, 2 * len(rows), 2), np.arange(0, 2 * len(rows), 2)] + \
-            p.info[np.arange(1, 2 * len(rows), 2), np.arange(1, 2 * len(rows), 2)]
+        d = np.diag(p.info)
+        share[rows, c] = d[0::2] + d[1::2]  # tr of each landmark's 2 x 2 block of Lambda_c
     total = share.sum(axis=1, keepdims=True)
     return ids, _solve(lam, eta).reshape(-1, 2), np.divide(share, total, out=np.zeros_like(share), where=total > 0)
 
