@@ -11,7 +11,7 @@ from swarm.core.fusion.fuse import Association
 from swarm.core.fusion.types import Condensed, RobotMap
 from swarm.core.robot import RobotCore
 from swarm.run.condense import FLOOR, SoloSmoother, arrays_to_frames, frames_to_arrays
-from swarm.run.optimum import robot_tracks, scenario_problem
+from swarm.run.optimum import optimum_for_scenario, robot_tracks, scenario_problem
 from swarm.run.optimum_graph import SolveOptions
 from swarm.run.optimum_solve import batch_map
 from swarm.run.setup import check_methods, scenario_core
@@ -162,3 +162,21 @@ def test_a_marginal_gtsam_refuses_keeps_the_last_one(monkeypatch):
     for f in frames["r1"][200:]:
         s.add(f)
     assert s.exact() is first and s.failures == 1
+
+
+def test_with_trust_a_faulty_robot_does_not_move_ddf():
+    """byzantine-5 (r3 publishes its map and marginal shifted 5 m), 2400 steps: without trust ddf
+    follows it (1.69 m); with it, ddf fuses the trusted robots' marginals only and stays within 1.5x
+    of the honest robots' batch optimum on the same landmarks (measured 0.064 against 0.064 m; at
+    1200 steps r4 still held its peers suspect and fused its own marginal alone, 0.23 m)."""
+    sc = load("byzantine-5", 2400)
+    trusting = simulate(sc, 1, ["robust", "ddf"])
+    blind = simulate(sc, 1, ["robust", "ddf"], trust=False)
+    honest = optimum_for_scenario(sc, 1)["optimum"]
+    truth = np.asarray(sc.landmarks)
+    rmse = lambda ids, xy: np.sqrt(np.mean(np.sum((xy - truth[ids]) ** 2, axis=1)))  # noqa: E731
+    for rid in ("r1", "r2", "r4", "r5"):
+        f, g = trusting.final_fused["ddf"][rid], blind.final_fused["ddf"][rid]
+        assert "r3" not in f.robots and "r3" in g.robots
+        floor = rmse(f.ids, honest.xy[np.searchsorted(honest.ids, f.ids)])  # the optimum on the same landmarks
+        assert rmse(f.ids, f.positions) < 1.5 * floor < rmse(g.ids, g.positions)

@@ -8,7 +8,8 @@ Lambda_c placed on the round's landmark axis). With known starts that is the cen
 MAP of the landmarks up to linearisation at each robot's own estimate (docs/design.md, "ddf").
 No robot's estimate is counted twice: a robot's marginal holds its own data only, whatever
 feedback moved its filter. A robot's weight for a landmark is its share of the trace of the
-landmark's information. Maps without a marginal take no part; no robust gate (like mp, tmp).
+landmark's information. Maps without a marginal take no part. With peer trust the round's robot
+passes only its trusted peers' maps (``swarm.core.fusion.fuse.fuse_prepared``).
 """
 from __future__ import annotations
 

@@ -8,8 +8,9 @@ With ``Association.NN`` the landmarks are first matched across robots
 their members carry, for evaluation (in simulation local ids are the true ids).
 
 A round is two steps: ``prepare`` (order, drop empty maps, associate) and ``fuse_prepared``
-(the rules). Only ``robust`` depends on who fuses: given the fusing robot's peer trust
-(``swarm.core.fusion.trust``) it fuses what that robot may admit; the paper's rules do not.
+(the rules). Only ``robust`` and ``ddf`` depend on who fuses: given the fusing robot's peer trust
+(``swarm.core.fusion.trust``), robust fuses what that robot may admit and ddf only the marginals
+of the peers it trusts; the paper's rules do not.
 """
 from __future__ import annotations
 
@@ -21,11 +22,12 @@ import numpy as np
 from swarm.core.fusion.association import Association, associate, association_scores
 from swarm.core.fusion.rules import RULES, robust
 from swarm.core.fusion.stack import Stack, stack_maps
-from swarm.core.fusion.trust import TrustState
+from swarm.core.fusion.ddf import ddf
+from swarm.core.fusion.trust import TrustState, is_trusted
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 
 T = TypeVar("T")
-TRUST_RULES = ("robust",)  # the rules that take the fusing robot's peer trust
+TRUST_RULES = ("robust", "ddf")  # the rules that take the fusing robot's peer trust
 PARTICLE_RULES = ("mp", "tmp")  # the rules that read the particles (the others: local estimates)
 
 
@@ -78,8 +80,10 @@ def fuse_prepared(p: Prepared, methods: Sequence[str], params: FusionParams,
         return {}
     out, stack = {}, p.stack(any(m in PARTICLE_RULES for m in methods))
     for m in methods:
-        if m in TRUST_RULES and trust is not None:
+        if m == "robust" and trust is not None:
             fused = _robust_once(p, params, trust, stack)
+        elif m == "ddf" and trust is not None:  # the trusted robots' marginals only (a suspect's too is dropped)
+            fused = ddf([x for x in p.maps if is_trusted(x.robot, trust)])
         else:
             fused = RULES[m](p.maps, params, stack=stack)
         out[m] = fused if p.labels is None else relabel_to_truth(fused, p.labels)
