@@ -50,7 +50,7 @@ def test_one_marginal_comes_back_unchanged_and_maps_without_one_take_no_part():
     with_one = RobotMap("a", np.ones(1), c.ids, c.mean[:, None, :] + 9.0, np.zeros((2, 2, 2)), np.zeros(2), c)
     without = RobotMap("b", np.ones(1), c.ids, c.mean[:, None, :] - 9.0, np.zeros((2, 2, 2)), np.zeros(2))
     f = ddf([without, with_one])
-    assert f.robots == ("a",)
+    assert f.robots == ("a", "b") and f.weights[:, 0].tolist() == [1.0, 1.0] and not f.weights[:, 1].any()
     np.testing.assert_allclose(f.positions, c.mean, atol=1e-12)
 
 
@@ -177,6 +177,7 @@ def test_with_trust_a_faulty_robot_does_not_move_ddf():
     rmse = lambda ids, xy: np.sqrt(np.mean(np.sum((xy - truth[ids]) ** 2, axis=1)))  # noqa: E731
     for rid in ("r1", "r2", "r4", "r5"):
         f, g = trusting.final_fused["ddf"][rid], blind.final_fused["ddf"][rid]
-        assert "r3" not in f.robots and "r3" in g.robots
+        r3 = f.robots.index("r3")
+        assert f.robots == g.robots and not f.weights[:, r3].any() and g.weights[:, r3].any()
         floor = rmse(f.ids, honest.xy[np.searchsorted(honest.ids, f.ids)])  # the optimum on the same landmarks
         assert rmse(f.ids, f.positions) < 1.5 * floor < rmse(g.ids, g.positions)

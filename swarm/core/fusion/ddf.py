@@ -8,17 +8,18 @@ Lambda_c placed on the round's landmark axis). With known starts that is the cen
 MAP of the landmarks up to linearisation at each robot's own estimate (docs/design.md, "ddf").
 No robot's estimate is counted twice: a robot's marginal holds its own data only, whatever
 feedback moved its filter. A robot's weight for a landmark is its share of the trace of the
-landmark's information. Maps without a marginal take no part. With peer trust the round's robot
-passes only its trusted peers' maps (``swarm.core.fusion.fuse.fuse_prepared``).
+landmark's information. Maps without a marginal take no part; with the fusing robot's peer trust,
+neither do the marginals of peers it does not trust (a suspect's included).
 """
 from __future__ import annotations
 
-from typing import Protocol, Sequence
+from typing import Mapping, Protocol, Sequence
 
 import numpy as np
 import scipy.linalg
 
 from swarm.core.frames import Frame
+from swarm.core.fusion.trust import TrustState, is_trusted
 from swarm.core.fusion.types import Condensed, FusedMap, FusionParams, RobotMap
 
 
@@ -72,10 +73,18 @@ def _solve(lam: np.ndarray, eta: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(lam, eta, rcond=None)[0]
 
 
-def ddf(maps: Sequence[RobotMap], params: FusionParams = FusionParams(), stack=None) -> FusedMap:
+def ddf(maps: Sequence[RobotMap], params: FusionParams = FusionParams(), stack=None,
+        trust: Mapping[str, TrustState] | None = None) -> FusedMap:
     """Fuse the robots' condensed marginals (module docstring); ``params`` and ``stack`` unused.
 
-    maps : the round's RobotMaps; FusedMap.robots are the robots whose marginal took part."""
-    taking = sorted((m for m in maps if m.condensed is not None), key=lambda m: m.robot)
+    maps : the round's RobotMaps; trust : the fusing robot's peer states (only the marginals of
+    trusted robots are added, ``is_trusted``), None = every marginal. FusedMap.robots are all the
+    round's robots (as every rule's, so a robot's fused maps share one robot list); a robot whose
+    marginal took no part has weight 0."""
+    robots = sorted(m.robot for m in maps)
+    taking = [m for m in sorted(maps, key=lambda m: m.robot)
+              if m.condensed is not None and (trust is None or is_trusted(m.robot, trust))]
     ids, z, share = combine([m.condensed for m in taking])
-    return FusedMap(ids, z, tuple(m.robot for m in taking), share, np.zeros(len(ids), np.int64))
+    weights = np.zeros((len(ids), len(robots)))
+    weights[:, [robots.index(m.robot) for m in taking]] = share
+    return FusedMap(ids, z, tuple(robots), weights, np.zeros(len(ids), np.int64))

@@ -23,7 +23,7 @@ from swarm.core.fusion.association import Association, associate, association_sc
 from swarm.core.fusion.rules import RULES, robust
 from swarm.core.fusion.stack import Stack, stack_maps
 from swarm.core.fusion.ddf import ddf
-from swarm.core.fusion.trust import TrustState, is_trusted
+from swarm.core.fusion.trust import TrustState
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
 
 T = TypeVar("T")
@@ -83,7 +83,7 @@ def fuse_prepared(p: Prepared, methods: Sequence[str], params: FusionParams,
         if m == "robust" and trust is not None:
             fused = _robust_once(p, params, trust, stack)
         elif m == "ddf" and trust is not None:  # the trusted robots' marginals only (a suspect's too is dropped)
-            fused = ddf([x for x in p.maps if is_trusted(x.robot, trust)])
+            fused = ddf(p.maps, params, trust=trust)
         else:
             fused = RULES[m](p.maps, params, stack=stack)
         out[m] = fused if p.labels is None else relabel_to_truth(fused, p.labels)
