@@ -8,7 +8,7 @@ from sim.scenario import ScenarioError
 from swarm.core.faults import Fault, FaultKind, corrupt
 from swarm.core.fusion.ddf import combine, ddf
 from swarm.core.fusion.fuse import Association
-from swarm.core.fusion.types import Condensed, RobotMap
+from swarm.core.fusion.types import Condensed, RobotMap, widened
 from swarm.core.robot import RobotCore
 from swarm.run.condense import FLOOR, SoloSmoother, arrays_to_frames, frames_to_arrays
 from swarm.run.optimum import optimum_for_scenario, robot_tracks, scenario_problem
@@ -181,3 +181,12 @@ def test_with_trust_a_faulty_robot_does_not_move_ddf():
         assert f.robots == g.robots and not f.weights[:, r3].any() and g.weights[:, r3].any()
         floor = rmse(f.ids, honest.xy[np.searchsorted(honest.ids, f.ids)])  # the optimum on the same landmarks
         assert rmse(f.ids, f.positions) < 1.5 * floor < rmse(g.ids, g.positions)
+
+
+def test_widened_names_every_robot_with_weight_0_for_the_ones_left_out():
+    rng = np.random.default_rng(7)
+    f = ddf([RobotMap("b", np.ones(1), np.array([1]), rng.normal(size=(1, 1, 2)), np.zeros((1, 2, 2)),
+                      np.zeros(1), random_marginal(rng, [1]))])
+    w = widened(f, ("a", "b", "c"))
+    assert w.robots == ("a", "b", "c") and w.weights.tolist() == [[0.0, 1.0, 0.0]]
+    assert w.positions is f.positions and w.ids is f.ids

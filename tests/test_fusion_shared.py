@@ -48,7 +48,8 @@ def test_robust_is_shared_only_between_robots_that_judge_alike():
     for r, trust in judged.items():
         assert_same(got[r], robust(every, P, trust))
     assert got["b"] is got["a"] and got["d"] is not got["a"]
-    assert got["d"].robots == ("a", "b", "d", "e")  # the excluded map is out, not a's result reused
+    c = got["d"].robots.index("c")  # the excluded map is out (weight 0), not a's result reused
+    assert not got["d"].weights[:, c].any() and got["a"].weights[:, got["a"].robots.index("c")].any()
 
 
 def test_trust_update_with_the_round_evidence_equals_its_own():

@@ -56,7 +56,7 @@ def test_robust_with_trust_keeps_an_excluded_map_out_entirely():
     expected = baselines.robust(rest, FusionParams())
     np.testing.assert_array_equal(got.ids, expected.ids)
     np.testing.assert_allclose(got.positions, expected.positions, atol=1e-12)
-    assert got.robots == ("a", "b", "d")
+    assert got.robots == ("a", "b", "c", "d") and not got.weights[:, 2].any()  # c named, with weight 0
 
 
 def test_robust_with_a_suspect_never_overrides_the_trusted_robots():
@@ -98,7 +98,8 @@ def test_robust_with_trust_invariants_on_random_scenes(seed, states):
     _, maps = world(rng, robots=names, seen=0.5, shifts={"c": (4.0, 1.0), "e": (-3.0, 0.0)})
     trust = dict(zip(names[1:], states))
     fused = robust(list(maps.values()), FusionParams(), trust=trust)
-    assert all(trust.get(r, T) is not E for r in fused.robots)
+    excluded = np.array([trust.get(r, T) is E for r in fused.robots])
+    assert fused.robots == names and not fused.weights[:, excluded].any()  # every robot named, excluded at 0
     trusted = np.array([trust.get(r, T) is T for r in fused.robots])
     suspect = np.array([trust.get(r, T) is S for r in fused.robots])
     used = fused.weights > 0

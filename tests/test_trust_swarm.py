@@ -69,4 +69,6 @@ def test_up_lockstep_judges_like_simulate_and_shows_it(quartet, tmp_path):
                                rtol=0, atol=1e-4)
     status = json.loads((out / "status.json").read_text())
     assert all("r4:excluded" in status[r]["extra"]["trust"] for r in ("r1", "r2", "r3"))
+    maps = np.load(out / "maps.npz")  # robust's final maps name r4 too (weight 0), so the results keep them
+    assert all(len(maps[f"fused_robust_{r}_ids"]) > 0 for r in ("r1", "r2", "r3"))
     assert "trust: faulty r4 excluded by 3/3 honest robots" in proc.stdout + proc.stderr

@@ -20,7 +20,7 @@ import scipy.linalg
 
 from swarm.core.frames import Frame
 from swarm.core.fusion.trust import TrustState, is_trusted
-from swarm.core.fusion.types import Condensed, FusedMap, FusionParams, RobotMap
+from swarm.core.fusion.types import Condensed, FusedMap, FusionParams, RobotMap, widened
 
 
 class Condenser(Protocol):
@@ -81,10 +81,8 @@ def ddf(maps: Sequence[RobotMap], params: FusionParams = FusionParams(), stack=N
     trusted robots are added, ``is_trusted``), None = every marginal. FusedMap.robots are all the
     round's robots (as every rule's, so a robot's fused maps share one robot list); a robot whose
     marginal took no part has weight 0."""
-    robots = sorted(m.robot for m in maps)
     taking = [m for m in sorted(maps, key=lambda m: m.robot)
               if m.condensed is not None and (trust is None or is_trusted(m.robot, trust))]
     ids, z, share = combine([m.condensed for m in taking])
-    weights = np.zeros((len(ids), len(robots)))
-    weights[:, [robots.index(m.robot) for m in taking]] = share
-    return FusedMap(ids, z, tuple(robots), weights, np.zeros(len(ids), np.int64))
+    fused = FusedMap(ids, z, tuple(m.robot for m in taking), share, np.zeros(len(ids), np.int64))
+    return widened(fused, tuple(sorted(m.robot for m in maps)))

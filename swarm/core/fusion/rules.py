@@ -27,7 +27,7 @@ from swarm.core.fusion.baselines import best, gm, mean, robust_keep, row_median,
 from swarm.core.fusion.ddf import ddf
 from swarm.core.fusion.stack import Stack, fused_map, stack_maps
 from swarm.core.fusion.trust import TrustState, admissible_maps, is_trusted
-from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
+from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap, widened
 
 Rule = Callable[..., FusedMap]  # rule(maps, params, stack=None) -> FusedMap
 
@@ -179,7 +179,7 @@ def robust(maps: Sequence[RobotMap], params: FusionParams = FusionParams(),
     keep[:, trusted] = robust_keep(inner, params)  # the vote of the trusted robots alone
     keep |= agrees_with_trusted(stack, trusted, keep, params)
     w = keep * time_weights(stack, params)
-    return fused_map(stack, w / w.sum(axis=1, keepdims=True))
+    return widened(fused_map(stack, w / w.sum(axis=1, keepdims=True)), tuple(sorted(m.robot for m in maps)))
 
 
 def _same_maps(admitted: Sequence[RobotMap], maps: Sequence[RobotMap]) -> bool:

@@ -84,7 +84,8 @@ class FusedMap:
 
     ids : (L,) union of the robots' landmark ids, sorted.
     positions : (L, 2) fused landmark estimates [m].
-    robots : (C,) names of the robots taking part, sorted.
+    robots : (C,) names of the round's robots, sorted (a robot a rule left out, e.g. by peer
+        trust, has weight 0: ``widened``).
     weights : (L, C) per-landmark robot weights (0 where a robot did not see the
         landmark; rows sum to 1).
     iterations : (L,) Weiszfeld iterations used (summed over the reweighting
@@ -96,6 +97,14 @@ class FusedMap:
     robots: tuple[str, ...]
     weights: np.ndarray
     iterations: np.ndarray
+
+
+def widened(f: FusedMap, robots: tuple[str, ...]) -> FusedMap:
+    """``f`` naming every robot of ``robots`` (sorted, a superset of f.robots), weight 0 for the
+    ones that took no part: a robot's fused maps of one round then share one robot list."""
+    w = np.zeros((len(f.ids), len(robots)))
+    w[:, [robots.index(r) for r in f.robots]] = f.weights
+    return FusedMap(f.ids, f.positions, robots, w, f.iterations)
 
 
 @dataclass(frozen=True)
