@@ -132,7 +132,7 @@ class SoloSmoother:
 
     def latest(self) -> Condensed | None:
         """``exact()`` if the graph would hold ``REFRESH`` times the keyframes it held for ``last``, else
-        ``last`` (the frames wait: one iSAM2 update per marginal, over many keyframes)."""
+        ``last`` (the frames wait and go in then, ``options.isam_batch`` keyframes an iSAM2 update)."""
         if self.last is None or self._epochs >= REFRESH * self._last_keyframes:
             return self.exact()
         return self.last
