@@ -156,6 +156,8 @@ class RunRecorder(EndOfRun):
 
     def _tick(self, now: float) -> None:
         sw = self.cfg.swarm
+        if self.finishing and self.finishing_since is None:  # the end showed: every Status once more, now (a
+            self.next["status"] = 0.0  # short run may end between two polls, and evaluate reads --feedback there)
         if now >= self.next["world"] and "world" not in self.in_flight:
             self.next["world"] = now + self.cfg.world_poll_s
             self._ask("world", keys.world_status(sw), timeout=self.cfg.query_timeout_s)
