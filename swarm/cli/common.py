@@ -13,7 +13,7 @@ from swarm.cli.errors import UsageError
 from swarm.cli.run_params import PARAM_HELP, with_params
 from swarm.core.faults import Fault, FaultKind
 from swarm.core.feedback import Feedback
-from swarm.core.fusion.rules import RULES, SHARED_FRAME_RULES
+from swarm.core.fusion.rules import RULES, shared_frame_conflict
 from swarm.node.config import LOCKSTEP, REALTIME, Pace
 
 PACES = "realtime | <factor> | lockstep"
@@ -211,18 +211,18 @@ def parse_methods(text: str, sc, association: str = "id") -> list[str]:
     known starts and id association; named where they cannot run, they are a UsageError."""
     if text == "none" or len(sc.robots) < 2:
         return []
-    shared = sc.known_starts and association == "id"
+    by_id = association == "id"
     if text == "all":
-        return [m for m in RULES if shared or m not in SHARED_FRAME_RULES]
+        return [m for m in RULES if shared_frame_conflict([m], sc.known_starts, by_id) is None]
     methods = [m.strip() for m in text.split(",") if m.strip()]
     if not methods:
         raise UsageError(f"--fusion {text!r} names no method (use 'none' to fuse nothing)")
     for m in methods:
         if m not in RULES:
             raise UsageError(f"unknown fusion method {m!r} (known: {', '.join(RULES)}, all, none)")
-        if m in SHARED_FRAME_RULES and not shared:
-            raise UsageError(f"--fusion {m} needs known starts and --association id "
-                             "(its marginals are in the robots' shared start frame, on the landmark ids)")
+    why = shared_frame_conflict(methods, sc.known_starts, by_id)
+    if why is not None:
+        raise UsageError(why)
     return methods
 
 

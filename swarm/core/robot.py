@@ -28,7 +28,6 @@ from swarm.core.fusion.evidence import pair_medians
 from swarm.core.fusion.fuse import TRUST_RULES, Association, Prepared, fuse_prepared, prepare
 from swarm.core.fusion.trust import PeerTrust, TrustEvent, is_trusted
 from swarm.core.fusion.types import FusedMap, RobotMap
-from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.peers import PeerMaps, Stamped
 from swarm.core.record import Recorder
 from swarm.core.smoothing import corrected_poses, smooth_shift
@@ -52,7 +51,7 @@ class RobotCore:
         if "ddf" in cfg.methods and condenser is None:
             raise ValueError("the ddf rule needs the robot's condenser (swarm.run.setup.condenser_for)")
         self.cfg, self.truth, self.condenser = cfg, truth, condenser
-        motion = UnicycleModel() if cfg.motion is Motion.UNICYCLE else BicycleModel(cfg.params.wheelbase)
+        motion = cfg.motion_model()
         self.filter = FastSLAM2(cfg.params, cfg.start, filter_rng(cfg.seed, cfg.index), motion=motion,
                                 capacity=cfg.capacity)
         self.recorder = Recorder(cfg.robot, cfg.schedule.frames, cfg.start, cfg.methods if cfg.fusing else ())

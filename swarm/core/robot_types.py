@@ -14,6 +14,7 @@ from swarm.core.feedback import Feedback
 from swarm.core.fusion.fuse import TRUST_RULES, Association
 from swarm.core.fusion.trust import TrustParams
 from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap
+from swarm.core.motion import BicycleModel, MotionModel, UnicycleModel
 from swarm.core.params import Params
 from swarm.core.peers import PEER_TTL_S
 from swarm.core.schedule import RoundSchedule
@@ -68,6 +69,10 @@ class CoreConfig:
     def uses_trust(self) -> bool:
         """The robot judges its peers (``swarm.core.fusion.trust``): it fuses with a rule that takes trust."""
         return self.trust is not None and self.fusing and any(m in TRUST_RULES for m in self.methods)
+
+    def motion_model(self) -> MotionModel:
+        """The filter's vehicle model: the unicycle, or the bicycle with the params' wheelbase."""
+        return UnicycleModel() if self.motion is Motion.UNICYCLE else BicycleModel(self.params.wheelbase)
 
     @property
     def feedback_method(self) -> str | None:

@@ -14,7 +14,7 @@ INLINE = InlinePainter()
 def write_outputs(res: RunResult, metrics: dict, out: Path, painter: Painter | None = INLINE) -> list[Path]:
     """metrics.json, traj_<id>_{est,gt}.tum, map_<id>.csv, fused_<method>.csv, map.png, errors.png.
 
-    painter : draws the PNGs (``swarm.report.painter``: here, or in children started before the
+    painter : draws the PNGs (``swarm.report.painter``: here, or in a child started before the
     run); None writes no PNGs. Returns the paths written, in that order.
     """
     written = [out / "metrics.json"]

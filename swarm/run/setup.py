@@ -17,9 +17,8 @@ from sim.scenario import Scenario, ScenarioError
 from swarm.core.feedback import Feedback
 from swarm.core.fusion.fuse import Association
 from swarm.core.fusion.trust import TrustParams
-from swarm.core.fusion.rules import RULES, SHARED_FRAME_RULES
+from swarm.core.fusion.rules import RULES, shared_frame_conflict
 from swarm.core.fusion.types import FusionParams
-from swarm.core.motion import BicycleModel, UnicycleModel
 from swarm.core.peers import PEER_TTL_S
 from swarm.core.robot import CoreConfig, Motion, RobotCore
 from swarm.core.schedule import RoundSchedule
@@ -33,11 +32,9 @@ def check_methods(methods: Sequence[str], known_starts: bool = True,
     unknown = [m for m in methods if m not in RULES]
     if unknown:
         raise ValueError(f"unknown fusion method {unknown[0]!r} (known: {', '.join(RULES)})")
-    for m in set(methods) & set(SHARED_FRAME_RULES):
-        if not known_starts:
-            raise ScenarioError(f"the {m} rule needs known starts (its marginals are in the shared start frame)")
-        if Association(association) is not Association.ID:
-            raise ScenarioError(f"the {m} rule needs --association id (its marginals are on the landmark ids)")
+    why = shared_frame_conflict(methods, known_starts, Association(association) is Association.ID)
+    if why is not None:
+        raise ScenarioError(why)
     return tuple(methods)
 
 
@@ -50,8 +47,7 @@ def condenser_for(cfg: CoreConfig) -> SoloSmoother | None:
     """The robot's own-data smoother when it fuses with ddf (``swarm.run.condense``), else None."""
     if "ddf" not in cfg.methods:
         return None
-    motion = UnicycleModel() if cfg.motion is Motion.UNICYCLE else BicycleModel(cfg.params.wheelbase)
-    return SoloSmoother(cfg.start, cfg.params, motion)
+    return SoloSmoother(cfg.start, cfg.params, cfg.motion_model())
 
 
 def scenario_core(sc: Scenario, index: int, seed: int, methods: Sequence[str] = (),

@@ -31,8 +31,8 @@ from swarm.core.fusion.types import FusedMap, FusionParams, RobotMap, widened
 
 Rule = Callable[..., FusedMap]  # rule(maps, params, stack=None) -> FusedMap
 
-__all__ = ["FusionParams", "RULES", "Rule", "SHARED_FRAME_RULES", "fuse", "mp", "tmp", "robust", "agrees_with_trusted",
-           "mp_initial_weights", "tmp_initial_weights"]
+__all__ = ["FusionParams", "RULES", "Rule", "SHARED_FRAME_RULES", "fuse", "mp", "tmp", "robust",
+           "agrees_with_trusted", "mp_initial_weights", "tmp_initial_weights", "shared_frame_conflict"]
 
 
 def mp_initial_weights(seen: np.ndarray) -> np.ndarray:
@@ -188,7 +188,17 @@ def _same_maps(admitted: Sequence[RobotMap], maps: Sequence[RobotMap]) -> bool:
     return len(admitted) == len(ordered) and all(a is b for a, b in zip(admitted, ordered))
 
 
-SHARED_FRAME_RULES = ("ddf",)  # need known starts and id association (``swarm.run.setup.check_methods``)
+SHARED_FRAME_RULES = ("ddf",)  # need known starts and id association (``shared_frame_conflict``)
+
+
+def shared_frame_conflict(methods: Sequence[str], known_starts: bool, by_id: bool) -> str | None:
+    """Why a rule of ``SHARED_FRAME_RULES`` among ``methods`` cannot run (None if none can't): its
+    marginals are in the robots' shared start frame, on the landmark ids."""
+    blocked = [m for m in methods if m in SHARED_FRAME_RULES and not (known_starts and by_id)]
+    if not blocked:
+        return None
+    return (f"--fusion {blocked[0]} needs known starts and --association id "
+            "(its marginals are in the robots' shared start frame, on the landmark ids)")
 RULES: dict[str, Rule] = {"mp": mp, "tmp": tmp, "mean": mean, "best": best, "gm": gm,
                           "robust": robust, "ddf": ddf}
 
