@@ -179,3 +179,26 @@ def check_marginal(msg) -> None:
         fail(SCHEMA, "marginal_ids must be sorted, unique and >= 0")
     if not np.array_equal(info, info.T) or (np.diag(info) <= 0).any():
         fail(SCHEMA, "marginal_info must be symmetric with a positive diagonal")
+
+
+TRACK_SYM_TOL = 1e-9  # |cov_xy - cov_yx| allowed in a track covariance, relative to its trace (float64 sums)
+
+
+def check_track(msg) -> None:
+    """The robot-sightings track of a MapSummary / MapUpdate: none of track_t (T,) [s], track_xy
+    (T, 2) [m] and track_cov (T, 2, 2) [m^2], or all three (equal T: their shared dim symbol, a
+    "shape" error), t finite (``ArraySpec``) and strictly increasing, each covariance symmetric
+    (within ``TRACK_SYM_TOL`` times its trace) with a non-negative diagonal."""
+    parts = (msg.track_t, msg.track_xy, msg.track_cov)
+    if all(a is None for a in parts):
+        return
+    if any(a is None for a in parts):
+        fail(SCHEMA, "track_t, track_xy and track_cov come together")
+    t, cov = msg.track_t, msg.track_cov
+    if (np.diff(t) <= 0).any():
+        fail(SCHEMA, "track_t must be strictly increasing")
+    diag = np.diagonal(cov, axis1=1, axis2=2)
+    if (diag < 0).any():
+        fail(SCHEMA, "track_cov must have a non-negative diagonal")
+    if (np.abs(cov[:, 0, 1] - cov[:, 1, 0]) > TRACK_SYM_TOL * diag[:, 0] + TRACK_SYM_TOL * diag[:, 1]).any():
+        fail(SCHEMA, "track_cov must be symmetric")

@@ -11,7 +11,8 @@ full one costs its receivers at most ``full_every`` summaries of that robot.
 Exactness. "Differs" compares the decoded positions, covariances and first_seen bit by
 bit, so a delta applied on its base gives bit for bit the map the full update of the same
 summary gives, which is the summary itself (``protocol.compact`` is lossless), or with
-``quantise`` the summary on the grid (within ``protocol.compact``'s bound).
+``quantise`` the summary on the grid (within ``protocol.compact``'s bound). The per-summary
+fields (the ddf marginal, the robot's track) go whole into every update, full or delta.
 
 The decoder keeps, per robot, the last ``keep`` full updates it received, known by
 (epoch, seq): a restarted sender has a new epoch, so its deltas never land on its former
@@ -93,7 +94,7 @@ class MapEncoder:
         ids, first_seen = np.asarray(m.ids, np.int64), np.asarray(m.first_seen, np.int64)
         head = {"robot": self.robot, "step": step, "seq": seq, "t": float(t), "epoch": self.epoch,
                 "pose": np.asarray(pose, np.float64), "weights": np.asarray(m.weights, np.float64),
-                "frame": self.frame, **marginal_fields(m)}
+                "frame": self.frame, **marginal_fields(m), **track_fields(m)}
         full = _update(head, ids, first_seen, c)
         n = len(head["weights"])
         positions, _ = expand(c, n)
@@ -190,7 +191,8 @@ def _summary(u: MapUpdate, ids, first_seen, positions, cov) -> MapSummary:
     """The MapSummary of update ``u``'s header with these landmarks."""
     return MapSummary(robot=u.robot, step=u.step, seq=u.seq, t=u.t, pose=u.pose, weights=u.weights,
                       ids=ids, first_seen=first_seen, positions=positions, covariances=cov, frame=u.frame,
-                      marginal_ids=u.marginal_ids, marginal_mean=u.marginal_mean, marginal_info=u.marginal_info)
+                      marginal_ids=u.marginal_ids, marginal_mean=u.marginal_mean, marginal_info=u.marginal_info,
+                      track_t=u.track_t, track_xy=u.track_xy, track_cov=u.track_cov)
 
 
 def marginal_fields(m: RobotMap) -> dict:
@@ -200,3 +202,13 @@ def marginal_fields(m: RobotMap) -> dict:
         return {}
     return {"marginal_ids": np.asarray(c.ids, np.int64), "marginal_mean": np.asarray(c.mean, np.float64),
             "marginal_info": np.asarray(c.info, np.float64)}
+
+
+def track_fields(m: RobotMap) -> dict:
+    """The track_* fields of a message carrying summary ``m`` (empty without a track): track_t (T,) [s],
+    track_xy (T, 2) [m], track_cov (T, 2, 2) [m^2], float64."""
+    tr = m.track
+    if tr is None:
+        return {}
+    return {"track_t": np.asarray(tr.t, np.float64), "track_xy": np.asarray(tr.xy, np.float64),
+            "track_cov": np.asarray(tr.cov, np.float64)}

@@ -15,7 +15,7 @@ from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 
-from protocol.base import ArraySpec, Message, check_marginal, fail
+from protocol.base import ArraySpec, Message, check_marginal, check_track, fail
 from protocol.compact import MAX_EXP, RAW, Compact, distinct_positions, expand
 from protocol.errors import BAD_WEIGHTS, NON_FINITE, SCHEMA, SHAPE
 from protocol.messages import WEIGHT_SUM_TOL, MapFrame, Name, Uint
@@ -46,6 +46,9 @@ class MapUpdate(Message):
     (U, 2) int16 and raw (V, 2) float32 [m] the other distinct positions of the grid and RAW
     landmarks (U + V = sum(counts) - L); dropped (D,) int64 sorted unique ids removed since
     the base, not in ids (empty in a full update). Decoded positions (L, N, 2): ``protocol.compact``.
+    marginal_ids (M,) int64 / marginal_mean (M, 2) float64 [m] / marginal_info (K, K) float64 [1/m^2]
+    and track_t (T,) float64 [s] / track_xy (T, 2) float64 [m] / track_cov (T, 2, 2) float64 [m^2]: as
+    ``MapSummary``'s (``check_marginal``, ``check_track``), None without; whole in every update, full or delta.
     """
 
     kind: Literal["map_update"] = "map_update"
@@ -71,6 +74,9 @@ class MapUpdate(Message):
     marginal_ids: _arr("int64", "M", nullable=True) = None  # the ddf marginal, as ``MapSummary``'s:
     marginal_mean: _arr("float64", "M", 2, nullable=True) = None  # whole in every update, full or delta
     marginal_info: _arr("float64", "K", "K", nullable=True) = None
+    track_t: _arr("float64", "T", nullable=True) = None  # the robot's track, as ``MapSummary``'s: whole in
+    track_xy: _arr("float64", "T", 2, nullable=True) = None  # every update, full or delta
+    track_cov: _arr("float64", "T", 2, 2, nullable=True) = None
 
     #: the codec bounds L * N * 2 (the expanded positions) by ``Limits.max_array_elems``
     expands: ClassVar[tuple[str | int, ...]] = ("L", "N", 2)
@@ -91,6 +97,7 @@ class MapUpdate(Message):
 
     def _check(self) -> None:
         check_marginal(self)
+        check_track(self)
         w = self.weights
         if w.size == 0 or (w <= 0).any() or abs(float(w.sum()) - 1.0) > WEIGHT_SUM_TOL:
             fail(BAD_WEIGHTS, "particle weights must be > 0 and sum to 1")

@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field, StringConstraints, field_validator
 
 from protocol.errors import BAD_WEIGHTS, SCHEMA
-from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, check_marginal, fail
+from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, check_marginal, check_track, fail
 from swarm.core.frames import Frame
 
 __all__ = [
@@ -47,6 +47,19 @@ def _arr(dtype: str, *dims: str | int, nullable: bool = False):
     return Annotated[np.ndarray, ArraySpec(dtype, dims, nullable)]
 
 
+def _rows(a) -> np.ndarray:
+    """``a`` as (K, 2) float64 (an empty array of any shape: (0, 2))."""
+    a = np.asarray(a, dtype=np.float64)
+    return a.reshape(0, 2) if a.size == 0 else a
+
+
+def _no_rows() -> np.ndarray:
+    """A read-only empty (0, 2) float64 array (the default of an optional (J, 2) field)."""
+    a = np.zeros((0, 2))
+    a.flags.writeable = False
+    return a
+
+
 def _unique(items: list[str], what: str) -> None:
     if len(set(items)) != len(items):
         fail(SCHEMA, f"{what} must be unique")
@@ -56,7 +69,9 @@ class SensorFrame(Message):
     """One robot's sensor data for one step (wire twin of ``swarm.core.frames.Frame``).
 
     control (2,) float64; z (K, 2) float64 range [m], bearing [rad]; ids (K,) int64 >= 0.
-    t, dt in [s]; step >= 0.
+    t, dt in [s]; step >= 0. Robot sightings: robots_seen the J other robots measured at this
+    step (unique, not ``robot``), z_robots (J, 2) float64 range [m] >= 0, bearing [rad] of each;
+    both empty by default (and when an older sender leaves them out).
     """
 
     kind: Literal["sensor_frame"] = "sensor_frame"
@@ -68,25 +83,36 @@ class SensorFrame(Message):
     observed: bool
     z: _arr("float64", "K", 2)
     ids: _arr("int64", "K")
+    robots_seen: list[Name] = Field(default_factory=list)
+    z_robots: _arr("float64", "J", 2) = Field(default_factory=_no_rows)
+
+    def _bound(self) -> dict[str, int]:
+        return {"J": len(self.robots_seen)}
 
     def _check(self) -> None:
         if (self.ids < 0).any():
             fail(SCHEMA, "landmark ids must be >= 0")
+        _unique(self.robots_seen, "robots_seen")
+        if self.robot in self.robots_seen:
+            fail(SCHEMA, "a robot does not see itself")
+        if (self.z_robots[:, 0] < 0).any():
+            fail(SCHEMA, "robot ranges must be >= 0")
 
     def to_frame(self) -> Frame:
         """Return the equivalent ``swarm.core.frames.Frame`` (writable float64/int64 copies, bit-exact)."""
         return Frame(robot=self.robot, step=self.step, t=self.t, dt=self.dt,
                      control=self.control.copy(), observed=self.observed,
-                     z=self.z.copy(), ids=self.ids.copy())
+                     z=self.z.copy(), ids=self.ids.copy(),
+                     robots_seen=tuple(self.robots_seen), z_robots=self.z_robots.copy())
 
     @classmethod
     def from_frame(cls, frame: Frame) -> SensorFrame:
         """Build from a ``swarm.core.frames.Frame``; arrays cast to float64/int64 (exact if already)."""
-        z = np.asarray(frame.z, dtype=np.float64)
         return cls(robot=frame.robot, step=operator.index(frame.step), t=float(frame.t),
                    dt=float(frame.dt), control=np.asarray(frame.control, dtype=np.float64),
-                   observed=bool(frame.observed), z=z.reshape(0, 2) if z.size == 0 else z,
-                   ids=np.asarray(frame.ids, dtype=np.int64).reshape(-1))
+                   observed=bool(frame.observed), z=_rows(frame.z),
+                   ids=np.asarray(frame.ids, dtype=np.int64).reshape(-1),
+                   robots_seen=[str(r) for r in frame.robots_seen], z_robots=_rows(frame.z_robots))
 
 
 class MapSummary(Message):
@@ -99,6 +125,9 @@ class MapSummary(Message):
     seq >= 0 strictly increasing per robot (checked by ``protocol.guard``); frame : ``MapFrame``.
     marginal_ids / marginal_mean / marginal_info : the ddf rule's condensed marginal of the robot's
     own data (``swarm.core.fusion.types.Condensed``; ``check_marginal``), None without ddf.
+    track_t (T,) float64 [s] / track_xy (T, 2) float64 [m] / track_cov (T, 2, 2) float64 [m^2] : the
+    robot's poses since its last summary, for robot sightings (``swarm.core.fusion.types.Track``;
+    ``check_track``), None without them.
     """
 
     kind: Literal["map_summary"] = "map_summary"
@@ -116,9 +145,13 @@ class MapSummary(Message):
     marginal_ids: _arr("int64", "M", nullable=True) = None
     marginal_mean: _arr("float64", "M", 2, nullable=True) = None
     marginal_info: _arr("float64", "K", "K", nullable=True) = None
+    track_t: _arr("float64", "T", nullable=True) = None
+    track_xy: _arr("float64", "T", 2, nullable=True) = None
+    track_cov: _arr("float64", "T", 2, 2, nullable=True) = None
 
     def _check(self) -> None:
         check_marginal(self)
+        check_track(self)
         w = self.weights
         if w.size == 0 or (w <= 0).any() or abs(float(w.sum()) - 1.0) > WEIGHT_SUM_TOL:
             fail(BAD_WEIGHTS, "particle weights must be > 0 and sum to 1")

@@ -39,6 +39,20 @@ def marginal(rng: np.random.Generator, m: int) -> dict:
             "marginal_mean": farr(rng, m, 2), "marginal_info": 0.5 * (info + info.T)}
 
 
+def track(rng: np.random.Generator, size: int) -> dict:
+    """A summary's robot track of ``size`` poses: increasing t [s], xy [m], symmetric covariances [m^2]."""
+    a = rng.normal(size=(size, 2, 2))
+    cov = a @ a.transpose(0, 2, 1)
+    return {"track_t": np.cumsum(rng.uniform(1e-3, 1.0, size)) + rng.normal(), "track_xy": farr(rng, size, 2),
+            "track_cov": 0.5 * (cov + cov.transpose(0, 2, 1))}
+
+
+def sightings(rng: np.random.Generator, others: list[str]) -> dict:
+    """A SensorFrame's sightings of ``others``: ranges [m] >= 0, bearings [rad]."""
+    j = len(others)
+    return {"robots_seen": others, "z_robots": np.column_stack([np.abs(farr(rng, j)), farr(rng, j)])}
+
+
 @st.composite
 def messages(draw) -> Message:
     """A random valid message of any kind (small sizes, seeded numpy content)."""
@@ -48,15 +62,17 @@ def messages(draw) -> Message:
     robots = draw(st.lists(names, min_size=1, max_size=3, unique=True))
     w = rng.uniform(0.1, 1.0, n)
     ids = np.sort(rng.choice(1000, size=l, replace=False)).astype(np.int64)
+    others = draw(st.lists(names.filter(lambda r: r != robot), max_size=3, unique=True))
+    tracked = track(rng, draw(st.integers(0, 4))) if draw(st.booleans()) else {}
     options = [
         lambda: SensorFrame(robot=robot, step=step, t=draw(finite), dt=abs(draw(finite)),
                             control=farr(rng, 2), observed=draw(st.booleans()),
-                            z=farr(rng, k, 2), ids=rng.integers(0, 99, k)),
+                            z=farr(rng, k, 2), ids=rng.integers(0, 99, k), **sightings(rng, others)),
         lambda: MapSummary(robot=robot, step=step, seq=seq, t=draw(finite), pose=farr(rng, 3),
                            weights=w / w.sum(), ids=ids, first_seen=rng.integers(0, l + 1, l),
                            positions=farr(rng, l, n, 2, dtype=np.float32),
                            covariances=farr(rng, l, 2, 2, dtype=np.float32),
-                           **(marginal(rng, k) if draw(st.booleans()) else {})),
+                           **(marginal(rng, k) if draw(st.booleans()) else {}), **tracked),
         lambda: FusedMapMessage(robot=robot, step=step, seq=seq, method="tmp", ids=ids,
                          positions=farr(rng, l, 2), robots=robots,
                          weights=rng.uniform(0, 1, (l, len(robots))), round_ms=abs(draw(finite))),
@@ -67,7 +83,8 @@ def messages(draw) -> Message:
                        extra={"x": draw(finite)}),
         lambda: GroundTruth(step=step, landmarks=farr(rng, k, 2), ids=np.arange(k) + 10,
                             robots=robots, poses=farr(rng, len(robots), 3)),
-        lambda: random_update(int(rng.integers(2**32)), n, l, robot, step, seq, delta=draw(st.booleans())),
+        lambda: random_update(int(rng.integers(2**32)), n, l, robot, step, seq,
+                              delta=draw(st.booleans())).replace(**tracked),
     ]
     return options[draw(st.integers(0, len(options) - 1))]()
 
@@ -105,7 +122,7 @@ def decodes_or_rejects(data) -> None:
 
 EXAMPLES = [
     SensorFrame(robot="r1", step=1, t=0.1, dt=0.1, control=np.ones(2), observed=True,
-                z=np.ones((2, 2)), ids=np.array([1, 2])),
+                z=np.ones((2, 2)), ids=np.array([1, 2]), robots_seen=["r2"], z_robots=np.ones((1, 2))),
     MapSummary(robot="r1", step=3, seq=1, t=0.3, pose=np.zeros(3), weights=np.full(2, 0.5),
                ids=np.array([4]), first_seen=np.array([2]),
                positions=np.ones((1, 2, 2), np.float32),
@@ -193,18 +210,20 @@ def test_non_finite_anywhere(msg, bad, data):
             assert reason(dict(fields, **{name: env(a)})) == "non_finite", name
 
 
+TRACK_SHAPES = [("track_t", 0), ("track_xy", 0), ("track_xy", 1), ("track_cov", 0), ("track_cov", 1),
+                ("track_cov", 2)]
 SHAPE_CASES = {  # kind -> (field, axis) pairs whose size is tied to other fields
-    "sensor_frame": [("z", 0), ("ids", 0), ("control", 0)],
+    "sensor_frame": [("z", 0), ("ids", 0), ("control", 0), ("z_robots", 0), ("z_robots", 1)],
     "map_summary": [("weights", 0), ("ids", 0), ("first_seen", 0), ("positions", 0),
                     ("positions", 1), ("positions", 2), ("covariances", 0), ("covariances", 1),
                     ("pose", 0), ("marginal_ids", 0), ("marginal_mean", 0), ("marginal_mean", 1),
-                    ("marginal_info", 1)],
+                    ("marginal_info", 1), *TRACK_SHAPES],
     "fused_map": [("ids", 0), ("positions", 0), ("weights", 0), ("weights", 1)],
     "ground_truth": [("landmarks", 0), ("landmarks", 1), ("poses", 0), ("poses", 1)],
     # map_update: N (weights) is tied to counts/runs by value, not shape (tests/test_compact_fuzz.py)
     "map_update": [("ids", 0), ("first_seen", 0), ("cov", 0), ("cov", 1), ("counts", 0),
                    ("runs", 0), ("origin", 0), ("origin", 1), ("scale", 0), ("offsets", 0), ("offsets", 1),
-                   ("raw", 0), ("raw", 1), ("pose", 0)],
+                   ("raw", 0), ("raw", 1), ("pose", 0), *TRACK_SHAPES],
 }
 
 
@@ -213,7 +232,7 @@ SHAPE_CASES = {  # kind -> (field, axis) pairs whose size is tied to other field
 def test_mismatched_shapes_and_dtypes(msg, grow):
     fields = raw(msg)
     for name, axis in SHAPE_CASES.get(msg.kind, []):
-        if fields.get(name) is None:  # an optional array the message does not carry (a ddf marginal)
+        if fields.get(name) is None:  # an optional array the message does not carry (a ddf marginal, a track)
             continue
         a = arr(fields[name])
         shape = list(a.shape)
@@ -222,6 +241,37 @@ def test_mismatched_shapes_and_dtypes(msg, grow):
         assert reason(dict(fields, **{name: env(a[..., None])})) == "shape", name
         other = np.float32 if a.dtype != np.float32 else np.float64
         assert reason(dict(fields, **{name: env(a.astype(other))})) == "shape", name
+
+
+@FUZZ
+@given(messages(), st.floats(1e-9, 1e3), st.data())
+def test_bad_sightings_and_tracks(msg, eps, data):
+    """Value checks a shape cannot make: a sighting's names and ranges, a track's times and covariances."""
+    fields = raw(msg)
+    if msg.kind == "sensor_frame" and msg.robots_seen:
+        i = data.draw(st.integers(0, len(msg.robots_seen) - 1))
+        for names_ in ([*msg.robots_seen, msg.robots_seen[i]], [msg.robot]):  # duplicate, itself
+            z = np.zeros((len(names_), 2))
+            assert reason(dict(fields, robots_seen=names_, z_robots=env(z))) == "schema", names_
+        z = arr(fields["z_robots"])
+        z[i, 0] = -eps
+        assert reason(dict(fields, z_robots=env(z))) == "schema"
+    if msg.kind in ("map_summary", "map_update") and msg.track_t is not None:
+        for name in ("track_t", "track_xy", "track_cov"):
+            assert reason(dict(fields, **{name: None})) == "schema", name
+        cov = arr(fields["track_cov"])
+        if len(cov):
+            j = data.draw(st.integers(0, len(cov) - 1))
+            cov[j, 1, 0] += eps * (1 + np.trace(cov[j]))
+            assert reason(dict(fields, track_cov=env(cov))) == "schema"
+            cov[j, 1, 0] = cov[j, 0, 1]
+            cov[j, 0, 0] = -eps
+            assert reason(dict(fields, track_cov=env(cov))) == "schema"
+        t = arr(fields["track_t"])
+        if len(t) >= 2:
+            j = data.draw(st.integers(1, len(t) - 1))
+            t[j] = t[j - 1] - data.draw(st.sampled_from([0.0, eps]))
+            assert reason(dict(fields, track_t=env(t))) == "schema"
 
 
 @FUZZ

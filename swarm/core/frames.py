@@ -27,6 +27,8 @@ class Frame:
     observed : True on an observation epoch (even with no landmark in view).
     z : (K, 2) range [m], bearing [rad] of the observed landmarks.
     ids : (K,) landmark ids (known data association).
+    robots_seen : (J,) the other robots measured at this step (datasets: MRCLAM's robot barcodes).
+    z_robots : (J, 2) range [m], bearing [rad] of each of them.
     """
 
     robot: str
@@ -37,3 +39,5 @@ class Frame:
     observed: bool = False
     z: np.ndarray = field(default_factory=_empty_z)
     ids: np.ndarray = field(default_factory=_empty_ids)
+    robots_seen: tuple[str, ...] = ()
+    z_robots: np.ndarray = field(default_factory=_empty_z)

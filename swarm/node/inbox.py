@@ -19,7 +19,7 @@ from protocol.errors import DUPLICATE, ProtocolError
 from protocol.guard import Admission
 from protocol.mapupdate import MapUpdate
 from protocol.messages import CommGraph, MapSummary, map_frame
-from swarm.core.fusion.types import Condensed, RobotMap
+from swarm.core.fusion.types import Condensed, RobotMap, Track
 from swarm.core.robot import RobotCore
 from swarm.node.config import RobotConfig
 from swarm.node.events import GraphIn, PeerMapIn, PeerToken
@@ -84,9 +84,7 @@ class PeerInbox:
             self._resolve_pending()
 
     def _keep(self, m: MapSummary) -> None:
-        marginal = None if m.marginal_ids is None else Condensed(m.marginal_ids, m.marginal_mean, m.marginal_info)
-        self.core.on_peer_map(m.robot, m.step, RobotMap(m.robot, m.weights, m.ids, m.positions,
-                                                        m.covariances, m.first_seen, marginal))
+        self.core.on_peer_map(m.robot, m.step, robot_map(m))
 
     def take_graph(self, event: GraphIn) -> None:
         """Admit the world's CommGraph of a step, then decide the peer maps waiting for it."""
@@ -131,3 +129,11 @@ class PeerInbox:
         self.core.on_peer_alive(robot, event.alive)
         if not event.alive and robot not in self.verified:
             self.core.peers.forget(robot)  # withdrew before it ever sent a map: forgotten, not lost
+
+
+def robot_map(m: MapSummary) -> RobotMap:
+    """The core's ``RobotMap`` of a peer's summary, with its ddf marginal (``Condensed``) and its
+    track (``Track``) when it carries them."""
+    marginal = None if m.marginal_ids is None else Condensed(m.marginal_ids, m.marginal_mean, m.marginal_info)
+    track = None if m.track_t is None else Track(m.track_t, m.track_xy, m.track_cov)
+    return RobotMap(m.robot, m.weights, m.ids, m.positions, m.covariances, m.first_seen, marginal, track)

@@ -17,7 +17,7 @@ import zenoh
 
 from protocol import keys
 from protocol.codec import encode
-from protocol.delta import MapEncoder, marginal_fields
+from protocol.delta import MapEncoder, marginal_fields, track_fields
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
 from protocol.messages import FusedMapMessage
@@ -100,7 +100,7 @@ class RobotLink:
                          ids=np.asarray(m.ids, np.int64), first_seen=np.asarray(m.first_seen, np.int64),
                          positions=np.ascontiguousarray(m.positions, np.float32),
                          covariances=np.ascontiguousarray(m.covariances, np.float32), frame=self.frame,
-                         **marginal_fields(m))
+                         **marginal_fields(m), **track_fields(m))
         self.map_seq += 1
         self.latest_map = encode(msg)
         self._put(self.map_pub, self.latest_map)

@@ -35,6 +35,25 @@ class Condensed:
 
 
 @dataclass(frozen=True)
+class Track:
+    """Where a robot's filter put itself since its last round's summary (robot sightings' input).
+
+    t : (T,) frame times [s], strictly increasing; xy : (T, 2) the weighted mean position [m];
+    cov : (T, 2, 2) the particles' weighted position covariance [m^2] (``swarm.core.sightings``).
+    """
+
+    t: np.ndarray
+    xy: np.ndarray
+    cov: np.ndarray
+
+    def __post_init__(self) -> None:
+        """Check that the shapes agree."""
+        n = len(self.t)
+        if self.t.shape != (n,) or self.xy.shape != (n, 2) or self.cov.shape != (n, 2, 2):
+            raise ValueError(f"track: t {self.t.shape} / xy {self.xy.shape} / cov {self.cov.shape} do not agree")
+
+
+@dataclass(frozen=True)
 class RobotMap:
     """One robot's landmark particle summary, as published on the wire.
 
@@ -46,6 +65,7 @@ class RobotMap:
     first_seen : (L,) int64 step at which this robot first observed each landmark.
     condensed : its own data's marginal over its landmarks (``Condensed``; the ``ddf`` rule),
         None when the run does not fuse with ddf.
+    track : its poses since its last round (``Track``; robot sightings), None without them.
     """
 
     robot: str
@@ -55,6 +75,7 @@ class RobotMap:
     covariances: np.ndarray
     first_seen: np.ndarray
     condensed: Condensed | None = None
+    track: Track | None = None
 
     def __post_init__(self) -> None:
         """Coerce ids/first_seen to int64 and check that the shapes agree."""
