@@ -1,7 +1,7 @@
 """The README's MRCLAM tables over seeds: landmark RMSE per method, heading and map rotation per robot.
 
     python bench/mrclam_table.py [--dataset DIR] [--seeds 1-10] [--duration SECONDS] [--jobs 2]
-                                 [--subsets] [--optimum] [--feedback off|ci|smooth]
+                                 [--subsets] [--optimum] [--feedback off|ci|smooth] [--sightings]
 
 Replays the run (default ../shared/data/mrclam/Dataset6, whole run) once per seed with all
 five robots and every fusion rule, in ``--jobs`` processes (spawn), and prints Markdown:
@@ -17,6 +17,8 @@ five robots and every fusion rule, in ``--jobs`` processes (spawn), and prints M
   the local map onto the true landmarks, degrees), mean |.| and worst over seeds, and the median
   NEES of the final local map (its mixture covariances against the truth; 2 if consistent);
 * per seed: the local and fused means and the largest |rotation| of any robot's map;
+* ``--sightings``: the robots weigh their particles by their measurements of each other
+  (``swarm.core.sightings``); the table then also gives what became of the sightings;
 * ``--subsets``: the fused RMSE of r1 sharing with r2, then r2-r3 (robot subsets; more replays).
 """
 from __future__ import annotations
@@ -62,15 +64,16 @@ def end_heading_error_deg(est: np.ndarray, true: np.ndarray) -> float:
 
 
 def run_seed(job: tuple) -> dict:
-    """One replay (dataset, robots, t_end, seed, feedback): per-robot local figures and fused RMSE per method."""
+    """One replay (dataset, robots, t_end, seed, feedback, sightings): per-robot local figures and fused RMSE
+    per method."""
     from swarm.core.feedback import Feedback  # in the worker (spawn)
     from sim.dataset_plan import plan
     from swarm.run.dataset import replay_plan
 
-    folder, robots, t_end, seed, feedback = job
+    folder, robots, t_end, seed, feedback, sightings = job
     t0 = time.perf_counter()
     p = plan(folder, t_end=t_end, robots=list(robots))
-    res = replay_plan(p, METHODS, seed=seed, feedback=Feedback(feedback))
+    res = replay_plan(p, METHODS, seed=seed, feedback=Feedback(feedback), sightings=sightings)
     truth = res.scenario.landmarks
     local = {}
     for rid, m in res.final_local.items():
@@ -83,7 +86,8 @@ def run_seed(job: tuple) -> dict:
                       "nees": float(np.median(nees(m.ids, m.xy, m.cov, truth))) if len(m.ids) else float("nan")}
     fused = {meth: {rid: map_errors(f.ids, f.positions, truth)["landmark_rmse_m"] for rid, f in per.items()}
              for meth, per in res.final_fused.items()}
-    return {"seed": seed, "robots": robots, "local": local, "fused": fused, "wall": time.perf_counter() - t0}
+    return {"seed": seed, "robots": robots, "local": local, "fused": fused, "wall": time.perf_counter() - t0,
+            "sightings": res.extra.get("sighting_counts", {})}
 
 
 def worst(x) -> float:
@@ -173,6 +177,15 @@ def print_subsets(sub: dict[tuple, list[dict]], runs: list[dict]) -> None:
     print("\n(mean over seeds, worst seed in brackets)\n")
 
 
+def print_sightings(runs: list[dict]) -> None:
+    """What became of the robots' sightings, summed over robots, mean over seeds."""
+    keys = sorted({k for r in runs for c in r["sightings"].values() for k in c})
+    print("\n| sightings, per seed (sum over robots) | " + " | ".join(keys) + " |")
+    print("| --- | " + " | ".join("---" for _ in keys) + " |")
+    tot = {k: np.mean([sum(c[k] for c in r["sightings"].values()) for r in runs]) for k in keys}
+    print("| mean | " + " | ".join(f"{tot[k]:.1f}" for k in keys) + " |")
+
+
 def seeds_of(text: str) -> list[int]:
     """'1-10' or '1,3,5' -> the seeds."""
     if "-" in text:
@@ -191,10 +204,11 @@ def main() -> None:
     ap.add_argument("--subsets", action="store_true", help="also r1-r2 and r1-r3 (more replays)")
     ap.add_argument("--optimum", action="store_true", help="also the GTSAM batch optimum (needs gtsam)")
     ap.add_argument("--feedback", choices=("off", "ci", "smooth"), default="off", help="the robots' --feedback")
+    ap.add_argument("--sightings", action="store_true", help="the robots' --sightings")
     args = ap.parse_args()
     seeds = seeds_of(args.seeds)
     subsets = (FIVE,) + (SUBSETS if args.subsets else ())
-    jobs = [(args.dataset, s, args.duration, seed, args.feedback) for s in subsets for seed in seeds]
+    jobs = [(args.dataset, s, args.duration, seed, args.feedback, args.sightings) for s in subsets for seed in seeds]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         results = list(pool.map(run_seed, jobs))
@@ -207,10 +221,12 @@ def main() -> None:
     runs = [r for r in results if r["robots"] == FIVE]
     span = "whole run" if args.duration is None else f"first {args.duration:g} s"
     print(f"MRCLAM {Path(args.dataset).name}, {span}, seeds {args.seeds}, 5 robots, feedback {args.feedback} "
-          f"({time.perf_counter() - t0:.0f} s)\n")
+          f"{', sightings' if args.sightings else ''} ({time.perf_counter() - t0:.0f} s)\n")
     print_methods(runs, optimum)
     print_robots(runs)
     print_seeds(runs)
+    if args.sightings:
+        print_sightings(runs)
     if args.subsets:
         print_subsets({s: [r for r in results if r["robots"] == s] for s in SUBSETS}, runs)
 

@@ -8,7 +8,7 @@ time order and re-stepped on a common clock of ``TICK`` seconds, so that first-o
 "steps" are comparable across robots (TMP-CSLAM's ``a`` stays a rate per 0.025 s). A fusion
 round runs every ``fuse_every_s`` of dataset time, before the first frame at or after it:
 the rounds after a robot's frame n are the ones its state after n frames takes part in.
-Measurements of other robots are ignored (counted).
+Measurements of other robots travel in the frames as robot sightings (``Frame.robots_seen``).
 """
 from __future__ import annotations
 
@@ -69,7 +69,8 @@ def merged_runs(dt: Sequence[float], same: np.ndarray, observed: np.ndarray,
 def coalesce(frames, max_dt: float = MAX_MERGED_DT) -> Iterator[Frame]:
     """Merge runs of consecutive frames that hold the same control into one frame (``merged_runs``).
 
-    A run ends at an observation (which the merged frame carries) or when its summed dt
+    A run ends at an observation (which the merged frame carries, with the robot sightings of
+    the whole run) or when its summed dt
     would exceed ``max_dt`` [s].  With a held (v, omega) one Euler step over the summed dt
     differs from the separate steps by < 1e-4 m at MRCLAM speeds (|omega dt| <= 0.05 rad),
     and the filter runs 3-6x fewer predicts. The merged frame is its last frame with the summed dt.
@@ -78,8 +79,13 @@ def coalesce(frames, max_dt: float = MAX_MERGED_DT) -> Iterator[Frame]:
     same = np.array([np.array_equal(b.control, a.control) for a, b in zip(frames, frames[1:])], dtype=bool)
     ends, dts = merged_runs([f.dt for f in frames], same, np.array([f.observed for f in frames], dtype=bool),
                             max_dt)
+    first = 0
     for i, d in zip(ends, dts):
-        f = frames[i]
+        f, run = frames[i], frames[first : i + 1]
+        first = i + 1
+        if any(g.robots_seen for g in run[:-1]):  # the run's robot sightings go with it
+            f = dataclasses.replace(f, robots_seen=sum((g.robots_seen for g in run), ()),
+                                    z_robots=np.concatenate([g.z_robots for g in run]))
         yield f if d == f.dt else dataclasses.replace(f, dt=d)
 
 
@@ -91,9 +97,11 @@ def tick_of(t: float) -> int:
 def _restepped(rid: str, replay) -> Iterator[tuple[float, str, Frame]]:
     """(t [s], rid, frame) of ``replay``'s merged frames (``merged_runs``), stepped on the common tick."""
     ends, dts = merged_runs(replay.dt, replay.same_control(), replay.observed())
+    first = 0
     for i, d in zip(ends, dts):
         t = float(replay.t[i])
-        yield t, rid, replay.frame(i, dt=d, step=tick_of(t))
+        yield t, rid, replay.frame(i, dt=d, step=tick_of(t), first=first)
+        first = i + 1
 
 
 def select_robots(run, robots: Sequence[str] | None) -> list[str]:

@@ -34,7 +34,8 @@ Measurements
     one step, <= ``max_gap``). Rows sharing a timestamp therefore always land together; rows of
     close timestamps within one step are batched too. ``z`` is (K, 2) = (range [m], bearing
     [rad]), ``ids`` the landmark index 0..L-1 (Dataset6: subject 6 -> 0, ..., 20 -> 14).
-    Measurements of robots (subjects 1-5) are not put into ``z``; they are counted in
+    Measurements of robots (subjects 1-5) are not put into ``z``: they are the frame's robot
+    sightings (``robots_seen`` "r1".."r5", ``z_robots``), and are counted in
     ``counts.robot_measurements``. ``observed`` is True iff the frame has >= 1 landmark
     measurement (the MRCLAM camera only logs when it sees a barcode, so there are no empty
     observation epochs). Measurements before k_0 or after the last frame are counted in
@@ -159,6 +160,12 @@ class MrclamReplay(Iterator[Frame]):
         self._lo = np.searchsorted(fr, np.arange(t.shape[0]), side="left")
         self._hi = np.searchsorted(fr, np.arange(t.shape[0]), side="right")
 
+        rob = np.flatnonzero(inside & ms.is_robot)  # robot sightings: first frame at/after them, like z
+        self._zr = np.column_stack([ms.range[rob], ms.bearing[rob]])
+        self._seen = [f"r{int(x)}" for x in ms.subject[rob]]
+        self._rlo = np.searchsorted(frame_of[rob], np.arange(t.shape[0]), side="left")
+        self._rhi = np.searchsorted(frame_of[rob], np.arange(t.shape[0]), side="right")
+
         self.counts = ReplayCounts(
             robot=rd.id,
             frames=int(t.shape[0]),
@@ -187,15 +194,18 @@ class MrclamReplay(Iterator[Frame]):
         self._next = i + 1
         return self.frame(i)
 
-    def frame(self, i: int, dt: float | None = None, step: int | None = None) -> Frame:
-        """Frame i (0-based; its step i + 1 unless ``step``), its own dt [s] unless ``dt`` (a merged one)."""
+    def frame(self, i: int, dt: float | None = None, step: int | None = None, first: int | None = None) -> Frame:
+        """Frame i (0-based; its step i + 1 unless ``step``), its own dt [s] unless ``dt`` (a merged one);
+        it carries the robot sightings of frames ``first``..i (default i alone: a merged frame's run)."""
         lo, hi = int(self._lo[i]), int(self._hi[i])
+        rlo, rhi = int(self._rlo[i if first is None else first]), int(self._rhi[i])
         step = i + 1 if step is None else step
         dt = float(self.dt[i]) if dt is None else dt
+        seen = {"robots_seen": tuple(self._seen[rlo:rhi]), "z_robots": self._zr[rlo:rhi].copy()} if rhi > rlo else {}
         if hi > lo:
             return Frame(robot=self.robot, step=step, t=float(self.t[i]), dt=dt, control=self._u[i].copy(),
-                         observed=True, z=self._z[lo:hi].copy(), ids=self._ids[lo:hi].copy())
-        return Frame(robot=self.robot, step=step, t=float(self.t[i]), dt=dt, control=self._u[i].copy())
+                         observed=True, z=self._z[lo:hi].copy(), ids=self._ids[lo:hi].copy(), **seen)
+        return Frame(robot=self.robot, step=step, t=float(self.t[i]), dt=dt, control=self._u[i].copy(), **seen)
 
     def observed(self) -> np.ndarray:
         """(F,) bool: frame i carries landmark measurements (from the not yet yielded ones on: all F)."""

@@ -101,6 +101,7 @@ def test_epoch_resamples_when_weights_degenerate():
 
 def test_epoch_writes_no_input():
     ps, truth = mapped_state(7, 20, 6, 3)
+    ps = dataclasses.replace(ps, held=np.random.default_rng(7).normal(size=(20, 2, 3)))  # robot sightings' poses
     before = {f.name: getattr(ps, f.name).copy() for f in dataclasses.fields(ps)}
     observe_both(ps, truth, [0, 4, 1, 5], 7, neff_ratio=2.0)
     for name, arr in before.items():

@@ -101,7 +101,7 @@ def run_namespace(args, rec) -> argparse.Namespace:
 def robot_flags(args, rec, statuses: dict[str, str]) -> dict[str, str]:
     """metrics.json's ``feedback`` / ``peer_trust``: this command's ``--feedback`` / ``--trust``,
     else the recording's metadata, else ``statuses`` (what the robots' Status said); unknown
-    ones are left out, with a note on stderr."""
+    ones are left out, with a note on stderr. ``sightings`` from ``statuses`` alone."""
     out = {}
     for flag, field, choices in (("feedback", "feedback", _FEEDBACK), ("trust", "peer_trust", _TRUST)):
         value = getattr(args, flag, None) or rec.meta.get(flag) or statuses.get(field)
@@ -112,6 +112,8 @@ def robot_flags(args, rec, statuses: dict[str, str]) -> dict[str, str]:
             raise UsageError(f"the recording gives the robots' --{flag} as {value!r:.40}: not one of {choices}")
         else:
             out[field] = value
+    if statuses.get("sightings") in ("on", "off"):  # the robots' --sightings, as their Status says it
+        out["sightings"] = statuses["sightings"]
     return out
 
 

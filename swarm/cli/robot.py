@@ -37,9 +37,9 @@ import threading
 
 from protocol.transport import open_session, prepare_process
 from protocol.zruntime import quiet_zenoh
-from swarm.cli.common import (NODE_FUSION, HelpFormatter, add_feedback_arg, add_swarm_args, add_unknown_starts_arg,
-                              dataset_plan, on_signals, parse_fault, parse_methods, parse_pace, run_parent, scenario,
-                              with_fault)
+from swarm.cli.common import (NODE_FUSION, HelpFormatter, add_feedback_arg, add_sightings_arg, add_swarm_args,
+                              add_unknown_starts_arg, check_sightings, dataset_plan, on_signals, parse_fault,
+                              parse_methods, parse_pace, run_parent, scenario, with_fault)
 from swarm.cli.errors import UsageError
 from swarm.cli.zenoh_args import add_zenoh_args, options_from_args
 from swarm.core.fusion.association import Association
@@ -63,6 +63,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--association", choices=[a.value for a in Association], default=Association.ID.value,
                    help="cross-robot landmark association")
     add_feedback_arg(p)
+    add_sightings_arg(p)
     add_unknown_starts_arg(p)
     p.add_argument("--map-wire", choices=[w.value for w in MapWire], default=MapWire.SUMMARY.value,
                    help="compact: distinct particle positions once and deltas on the last full map "
@@ -114,10 +115,11 @@ def config_from_args(args):
         raise UsageError("--checkpoint-every, --peer-ttl, --stall-timeout, --wait-peers and --world-timeout "
                          "must be >= 0")
     methods = parse_methods(args.fusion, sc, args.association if p is None else "id")
+    check_sightings(args.sightings, p is not None, sc.known_starts, methods)
     i = ids.index(args.id)
     if p is not None:
         core = dataset_core(dataclasses.replace(p, scenario=sc), i, args.seed, methods, peer_ttl_s=args.peer_ttl,
-                            feedback=args.feedback, trust=args.trust == "on")
+                            feedback=args.feedback, trust=args.trust == "on", sightings=args.sightings)
         sc = dataclasses.replace(sc, steps=core.schedule.frames)  # our frames, numbered 1..N
     else:
         core = scenario_core(sc, i, args.seed, methods, association=args.association,

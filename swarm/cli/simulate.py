@@ -5,8 +5,8 @@ import argparse
 import contextlib
 import time
 
-from swarm.cli.common import (HelpFormatter, add_feedback_arg, add_unknown_starts_arg, dataset_plan, parse_methods,
-                              run_parent, scenario)
+from swarm.cli.common import (HelpFormatter, add_feedback_arg, add_sightings_arg, add_unknown_starts_arg,
+                              check_sightings, dataset_plan, parse_methods, run_parent, scenario)
 from swarm.cli.progress import progress_bar
 from swarm.core.fusion.association import Association
 from swarm.report.files import prepare_dir
@@ -27,6 +27,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--association", choices=[a.value for a in Association], default=Association.ID.value,
                    help="cross-robot landmark association")
     add_feedback_arg(p)
+    add_sightings_arg(p)
     add_unknown_starts_arg(p)
     p.add_argument("--optimum", action="store_true",
                    help="also compute the centralised batch optimum (GTSAM; ~6 s of CPU on paper-square) "
@@ -48,6 +49,7 @@ def run(args) -> int:
     p = dataset_plan(args) if args.dataset is not None else None
     sc = p.scenario if p is not None else scenario(args)
     methods = parse_methods(args.fusion, sc, args.association)
+    check_sightings(args.sightings, p is not None, sc.known_starts, methods)
     out = prepare_dir(args.out)
     with contextlib.nullcontext() if args.no_plots else Painters() as painter:  # they import matplotlib meanwhile
         t0 = time.perf_counter()
@@ -79,4 +81,4 @@ def run_dataset(args, p, methods: list[str]):
 
     with progress_bar(100, f"replay {p.folder}", args.progress) as update:
         return replay_plan(p, methods, seed=args.seed, progress=update, feedback=args.feedback,
-                           trust=args.trust == "on")
+                           trust=args.trust == "on", sightings=args.sightings)

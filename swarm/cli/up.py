@@ -38,7 +38,7 @@ from pathlib import Path
 
 from protocol.transport import free_tcp_port, loopback_endpoint
 from swarm.cli import up_args
-from swarm.cli.common import dataset_plan, parse_fault, parse_methods, parse_pace, scenario, with_fault
+from swarm.cli.common import check_sightings, dataset_plan, parse_fault, parse_methods, parse_pace, scenario, with_fault
 from swarm.cli.errors import UsageError
 from swarm.cli.progress import progress_bar
 from swarm.cli.simulate import optimum_blocks
@@ -101,6 +101,7 @@ def _setup(args):
     for rid, spec in _faults(args.fault, sc).items():
         sc = with_fault(sc, parse_fault(rid, spec))
     methods = parse_methods(args.fusion, sc)
+    check_sightings(args.sightings, dataset is not None, sc.known_starts, methods)
     if args.secure is not None:
         _check_secure(args.secure, sc)
     try:
@@ -145,6 +146,7 @@ def _start(args, sc, methods, swarm: str, out: Path, state: Path):
                 "--feedback", args.feedback, "--trust", args.trust, "--map-wire", args.map_wire,
                 "--nice", str(args.robot_nice)]
         argv += ["--unknown-starts"] if args.unknown_starts else []
+        argv += ["--sightings"] if args.sightings else []
         if args.fuse_every is not None:
             argv += ["--fuse-every", str(args.fuse_every)]
         argv += ["--fault", faults[rid]] if rid in (faults := _faults(args.fault, sc)) else []
@@ -225,7 +227,7 @@ def _follow(args, sc, methods, dataset, chaos, swarm, eps, children, out, stop) 
             _second_interrupt(children, swarm)
             watch.say("interrupted: collecting what the nodes have, then stopping them (Ctrl-C again: kill now)")
         facts = RunFacts(args.seed, methods, out, not args.no_plots, dataset, lambda: optimum_blocks(args, sc, dataset),
-                     args.feedback, args.trust)
+                     args.feedback, args.trust, "on" if args.sightings else "off")
         return finish(watch, outcome, facts, lambda: time.perf_counter() - t0,
                       lambda: stop(1.2 if outcome is Outcome.INTERRUPTED else 5.0))
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import argparse
 from typing import Callable
 
-from swarm.cli.common import (NODE_FUSION, HelpFormatter, add_feedback_arg, add_swarm_args, add_unknown_starts_arg,
-                              run_parent)
+from swarm.cli.common import (NODE_FUSION, HelpFormatter, add_feedback_arg, add_sightings_arg, add_swarm_args,
+                              add_unknown_starts_arg, run_parent)
 from swarm.core.peers import PEER_TTL_S
 from swarm.node.config import MapWire, RobotConfig
 
@@ -21,6 +21,7 @@ def add_parser(sub, run: Callable) -> argparse.ArgumentParser:
                        formatter_class=HelpFormatter)
     add_swarm_args(p, default_swarm=None)
     add_feedback_arg(p)
+    add_sightings_arg(p)
     add_unknown_starts_arg(p)
     p.add_argument("--map-wire", choices=[w.value for w in MapWire], default=RobotConfig.map_wire.value,
                    help="how robots publish their maps (cslam robot --map-wire): compact sends distinct "

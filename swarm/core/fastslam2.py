@@ -36,7 +36,7 @@ def predict(ps: ParticleSet, u: np.ndarray, dt: float, motion: MotionModel, Q: n
     else:
         a, gu = motion.linearise(ps.pose, u, dt)
         pose, cov = motion.move(ps.pose, u, dt), propagate_covariance(ps.pose_cov, a, gu, Q)
-    return ParticleSet(pose, cov, ps.logw, ps.lm_mean, ps.lm_cov, ps.seen, ps.first_seen)
+    return ParticleSet(pose, cov, ps.logw, ps.lm_mean, ps.lm_cov, ps.seen, ps.first_seen, ps.held)
 
 
 def observation_model(pose: np.ndarray, lm: np.ndarray, lm_cov: np.ndarray, R: np.ndarray):
@@ -120,7 +120,7 @@ def observe(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, step: int, R: np.nd
     R = np.asarray(R, dtype=float)
     R = np.ascontiguousarray(np.tile(R, (len(ids), 1, 1)) if R.ndim == 2 else R)  # (K, 2, 2)
     known = ps.seen[ids]
-    pose, cov, logw, lm_mean, lm_cov, n_eff, resampled = kernel.epoch(
+    pose, cov, logw, lm_mean, lm_cov, n_eff, resampled, keep = kernel.epoch(
         ps.pose, ps.pose_cov, ps.logw, ps.lm_mean, ps.lm_cov, np.ascontiguousarray(z, dtype=float), ids, R,
         known, draws.proposal, draws.resample, float(neff_ratio))
     seen, first = ps.seen, ps.first_seen
@@ -131,4 +131,5 @@ def observe(ps: ParticleSet, z: np.ndarray, ids: np.ndarray, step: int, R: np.nd
         for key, hit in (("mapped", known.any()), ("new", not known.all()), ("resampled", resampled)):
             stats[key] = stats.get(key, 0) + int(hit)
         stats["neff"] = n_eff
-    return ParticleSet(pose, cov, logw, lm_mean, lm_cov, seen, first)
+    held = ps.held[keep] if resampled and ps.held is not None else ps.held  # held poses follow their particles
+    return ParticleSet(pose, cov, logw, lm_mean, lm_cov, seen, first, held)

@@ -109,6 +109,15 @@ class FastSLAM2:
         self.step_count, self.duplicates_dropped, self._w = d["step_count"], d["duplicates_dropped"], d["w"]
         self.gated, self.deferred, self.lost_since = d.get("gated", 0), d.get("deferred", 0), d.get("lost_since")
 
+    @property
+    def weights(self) -> np.ndarray:
+        """The normalised particle weights (N,) (cached: they change only at observation epochs)."""
+        return self._w
+
+    def replace_state(self, ps: ParticleSet) -> None:
+        """Take a particle set made outside the filter's step (robot sightings); weights refreshed."""
+        self.state, self._w = ps, ps.weights()
+
     def neff(self) -> float:
         """Effective sample size of the current weights."""
         return neff(self.state)

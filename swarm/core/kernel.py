@@ -179,7 +179,8 @@ def epoch(pose, pose_cov, logw, lm_mean, lm_cov, z, ids, R, known, normals, unif
     uniforms (N,) the epoch's draws.  Mapped observations: proposal, sample, reweight, EKF
     update, stratified resampling when Neff < neff_ratio N.  New ones: the pose is sampled from
     the accumulated proposal if nothing was mapped, then the features are initialised.
-    Returns (pose, pose_cov, logw, lm_mean, lm_cov, neff before resampling, resampled), new arrays.
+    Returns (pose, pose_cov, logw, lm_mean, lm_cov, neff before resampling, resampled, keep), new arrays;
+    keep (N,) int64: particle i descends from particle keep[i] (arange(N) without resampling).
     """
     n, kk = pose.shape[0], ids.shape[0]
     for k in range(kk):
@@ -235,4 +236,4 @@ def epoch(pose, pose_cov, logw, lm_mean, lm_cov, z, ids, R, known, normals, unif
             out_lm_cov[i, j, 0, 1] = m00 * g10 + m01 * g11
             out_lm_cov[i, j, 1, 0] = m10 * g00 + m11 * g01
             out_lm_cov[i, j, 1, 1] = m10 * g10 + m11 * g11
-    return out_pose, out_cov, out_logw, out_mean, out_lm_cov, neff, resampled
+    return out_pose, out_cov, out_logw, out_mean, out_lm_cov, neff, resampled, keep

@@ -21,7 +21,9 @@ __all__ = ["EpochDraws", "ParticleSet", "draw_epoch", "ensure_capacity", "init_p
 class ParticleSet:
     """pose (N, 3) [m, m, rad]; pose_cov (N, 3, 3) proposal covariance accumulated since the
     last sample; logw (N,) normalised log-weights; lm_mean (N, M, 2) [m]; lm_cov (N, M, 2, 2)
-    [m^2]; seen (M,) mask of mapped landmarks; first_seen (M,) step of first observation (-1)."""
+    [m^2]; seen (M,) mask of mapped landmarks; first_seen (M,) step of first observation (-1);
+    held (N, A, 3) each particle's pose [m, m, rad] at the A robot sightings awaiting their peer's
+    track (``swarm.core.sightings``; resampled with the particles), None while none is kept."""
 
     pose: np.ndarray
     pose_cov: np.ndarray
@@ -30,6 +32,7 @@ class ParticleSet:
     lm_cov: np.ndarray
     seen: np.ndarray
     first_seen: np.ndarray
+    held: np.ndarray | None = None
 
     @property
     def n(self) -> int:

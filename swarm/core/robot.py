@@ -26,10 +26,12 @@ from swarm.core.frames import Frame
 from swarm.core.fusion.ddf import Condenser
 from swarm.core.fusion.evidence import pair_medians
 from swarm.core.fusion.fuse import TRUST_RULES, Association, Prepared, fuse_prepared, prepare
-from swarm.core.fusion.trust import PeerTrust, TrustEvent, is_trusted
+from swarm.core.fusion.trust import PeerTrust, TrustEvent, TrustState, is_trusted
 from swarm.core.fusion.types import FusedMap, RobotMap
 from swarm.core.peers import PeerMaps, Stamped
 from swarm.core.record import Recorder
+from swarm.core import rangebearing as rb
+from swarm.core.sightings import Sightings, TrackLog, position_spread
 from swarm.core.smoothing import corrected_poses, smooth_shift
 from swarm.core.robot_types import CoreConfig, FuseDue, Fused, MapOut, Motion, fault_rng, filter_rng
 
@@ -65,6 +67,15 @@ class RobotCore:
         self.trust = PeerTrust(cfg.robot, cfg.trust) if cfg.uses_trust else None
         self.alignment = None if cfg.known_starts or not cfg.fusing else SwarmAlignment(
             cfg.robot, cfg.seed, align_config(cfg.association is Association.ID, cfg.align_recheck_every))
+        shares = cfg.sightings is not None and cfg.n_robots > 1
+        self.track = TrackLog() if shares else None  # our poses since the last round, for the peers' sightings
+        self.sightings = Sightings(cfg.sightings) if shares and cfg.fusing else None
+        self.last_t = 0.0  # time [s] of the last frame
+
+    @property
+    def rounds_change_filter(self) -> bool:
+        """A fusion round writes the filter (feedback, robot sightings): a driver must not step it meanwhile."""
+        return self.cfg.feedback_method is not None or self.sightings is not None
 
     def begin(self) -> list[Output]:
         """The rounds before the robot's first frame (datasets)."""
@@ -81,6 +92,11 @@ class RobotCore:
         n = self.frames
         pose = self.filter.pose_estimate()
         self.recorder.pose(n, pose)
+        self.last_t = float(frame.t)
+        if self.sightings is not None and frame.robots_seen:
+            self.filter.state = self.sightings.hold(self.filter.state, frame)
+        if self.track is not None:
+            self.track.add(frame.t, pose, position_spread(self.filter.weights, self.filter.state.pose, pose[:2]))
         if self.drift is not None:
             self.drift.advance(frame, pose)
         out = self._rounds(n, frame.t)
@@ -112,6 +128,8 @@ class RobotCore:
         date at the run's last round, else as ``Condenser.latest`` gives it (``round_step`` None:
         a summary between rounds, with the marginal already made)."""
         own = self.filter.summary(self.cfg.robot)
+        if self.track is not None and round_step is not None:
+            own = dataclasses.replace(own, track=self.track.take())
         if self.condenser is None:
             return own
         c = self.condenser
@@ -128,8 +146,10 @@ class RobotCore:
         return MapOut(step, float(t), self.filter.pose_estimate(), m, at_round)
 
     def on_peer_map(self, robot: str, step: int, m: RobotMap) -> None:
-        """Keep a peer's (admitted) summary of ``step``."""
+        """Keep a peer's (admitted) summary of ``step`` (and its track, for our sightings)."""
         self.peers.put(robot, step, m)
+        if self.sightings is not None and m.track is not None:
+            self.sightings.take_track(robot, m.track)
 
     def on_peer_alive(self, robot: str, alive: bool) -> None:
         """A peer's liveliness changed (a lost peer's map is fused ``peer_ttl_s`` longer)."""
@@ -160,7 +180,18 @@ class RobotCore:
         fused = Fused(due.step, {m: maps[m] for m in self.cfg.methods}, tuple(sorted(inputs)))
         self._record(due, inputs, fused)
         self._fold_back(due, inputs, fused)
+        if self.sightings is not None:
+            self._weigh_sightings()
         return fused
+
+    def _weigh_sightings(self) -> None:
+        """Weigh our particles by the sightings our peers' tracks now cover (``swarm.core.sightings``)."""
+        p, f = self.cfg.params, self.filter
+        states = {} if self.trust is None else self.trust.states  # a suspect's track still meets the gate
+        trusted = lambda r: states.get(r) is not TrustState.EXCLUDED  # noqa: E731
+        f.replace_state(self.sightings.apply(
+            f.state, self.last_t, trusted, lambda z: rb.observation_cov(z, p.sigma_r, p.sigma_b, p.range_ref)[0],
+            p.neff_ratio, f.rng))
 
     def _aligned(self, due: FuseDue, inputs: Mapping[str, Stamped], memo: Memo | None
                  ) -> tuple[dict[str, Stamped], tuple]:
@@ -221,7 +252,9 @@ class RobotCore:
                 "trust": self.trust.state_dict() if self.trust is not None else None,
                 "alignment": self.alignment.state_dict() if self.alignment is not None else None,
                 "drift": self.drift.state_dict() if self.drift is not None else None,
-                "condenser": self.condenser.state_dict() if self.condenser is not None else None}
+                "condenser": self.condenser.state_dict() if self.condenser is not None else None,
+                "sightings": self.sightings.state_dict() if self.sightings is not None else None,
+                "track": list(self.track.rows) if self.track is not None else None, "last_t": self.last_t}
 
     def load_state_dict(self, d: dict) -> None:
         """Inverse of ``state_dict``."""
@@ -236,6 +269,11 @@ class RobotCore:
             self.drift.load_state_dict(d["drift"])
         if self.condenser is not None and d.get("condenser") is not None:
             self.condenser.load_state_dict(d["condenser"])
+        if self.sightings is not None and d.get("sightings") is not None:
+            self.sightings.load_state_dict(d["sightings"])
+        if self.track is not None and d.get("track") is not None:
+            self.track.rows = list(d["track"])
+        self.last_t = d.get("last_t", 0.0)
 
 
 def trust_change(ev: TrustEvent) -> dict:

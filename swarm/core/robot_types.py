@@ -18,6 +18,7 @@ from swarm.core.motion import BicycleModel, MotionModel, UnicycleModel
 from swarm.core.params import Params
 from swarm.core.peers import PEER_TTL_S
 from swarm.core.schedule import RoundSchedule
+from swarm.core.sightings import SightingParams
 
 
 class Motion(str, Enum):
@@ -44,7 +45,8 @@ class CoreConfig:
     in the run (one robot alone does not fuse); peer_ttl_s : how long a lost peer's map is fused [s];
     trust : how ``robust`` judges peers (``swarm.core.fusion.evidence.TrustParams``), None = not at all;
     known_starts : False: ``start`` is the origin of the robot's own frame and peers' maps are fused
-    only through the transforms the robot finds (``swarm.core.align_swarm``; docs/alignment.md)."""
+    only through the transforms the robot finds (``swarm.core.align_swarm``; docs/alignment.md);
+    sightings : how its measurements of peers weigh its particles, None = they are not used."""
 
     robot: str
     index: int
@@ -64,6 +66,7 @@ class CoreConfig:
     trust: TrustParams | None = field(default_factory=TrustParams)  # None: robust without peer trust
     known_starts: bool = True
     align_recheck_every: int = 5  # unknown starts: rounds between searches of an accepted transform
+    sightings: SightingParams | None = None  # robot sightings (swarm.core.sightings); None: not used
 
     @property
     def uses_trust(self) -> bool:

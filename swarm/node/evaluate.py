@@ -37,10 +37,10 @@ class Recorded:
     world: object | None = None
     meta: dict[str, str] = field(default_factory=dict)
     wall_s: float = 0.0
-    flags_seen: dict[str, set[str]] = field(default_factory=dict)  # feedback / peer_trust -> robots' values
+    flags_seen: dict[str, set[str]] = field(default_factory=dict)  # feedback / peer_trust / sightings -> values
 
     def status_flags(self) -> dict[str, str]:
-        """``feedback`` / ``peer_trust`` as every recorded robot Status ``extra`` says them (a key the
+        """``feedback`` / ``peer_trust`` / ``sightings`` as every recorded robot Status ``extra`` says them (a key the
         robots do not publish, or disagree on, is left out)."""
         return {name: next(iter(values)) for name, values in self.flags_seen.items() if len(values) == 1}
 
@@ -74,7 +74,7 @@ def load(path: str | Path) -> Recorded:
         elif msg.kind == "status" and msg.role == "world" and (out.world is None or msg.step >= out.world.step):
             out.world = msg
         elif msg.kind == "status" and msg.role == "robot":
-            for name in ("feedback", "peer_trust"):
+            for name in ("feedback", "peer_trust", "sightings"):
                 if isinstance(msg.extra.get(name), str):
                     out.flags_seen.setdefault(name, set()).add(msg.extra[name])
     return out

@@ -68,7 +68,7 @@ class FilterLoop:
         """Apply every frame of the run in order, then keep draining the queue until stopped."""
         idle_since = time.monotonic()
         if self.sequencer.next_step == 1:
-            self._send(self.core.begin())  # rounds before our first frame (datasets)
+            self._wait(self._send(self.core.begin()))  # rounds before our first frame (datasets)
         if self.catchup is not None:
             self.fetch(self.sequencer.next_step, self.cfg.steps)
         while not self.stop.is_set() and not self.core.recorder.filter_done:
@@ -180,20 +180,29 @@ class FilterLoop:
         self.stall.progress()
         if not cfg.core.schedule.periodic_rounds:
             frame = filter_frame(frame)
-        self._send(self.core.on_frame(frame))
+        rounds = self._send(self.core.on_frame(frame))
+        if cfg.lockstep:  # before waiting for a round: a dataset's robots reach a round at different ticks
+            self.link.put_step_done(k)
+        self._wait(rounds)
         if self.checkpoint is not None and cfg.checkpoint_every > 0 and k % cfg.checkpoint_every == 0:
             self.checkpoint()
-        if cfg.lockstep:
-            self.link.put_step_done(k)
 
-    def _send(self, outputs: list) -> None:
-        """Publish the core's summaries; hand its fusion rounds to the fusion thread. With feedback
-        the filter waits for the round (it changes the filter), so its frames after the round meet
-        the same filter as in the in-process run."""
+    def _send(self, outputs: list) -> list[int]:
+        """Publish the core's summaries; hand its fusion rounds to the fusion thread; the steps of
+        the rounds the filter must wait for (``_wait``)."""
+        rounds = []
         for o in outputs:
             if isinstance(o, MapOut):
                 self.link.put_map(o)
             elif isinstance(o, FuseDue):
                 self.fusion.submit(o)
-                if self.cfg.core.feedback_method is not None:
-                    self.fusion.wait_done(o.step, self.cfg.wait_peers_s + FEEDBACK_MARGIN_S)
+                rounds.append(o.step)
+        return rounds
+
+    def _wait(self, rounds: list[int]) -> None:
+        """With feedback or robot sightings the round changes the filter: the filter waits for it, so
+        its frames after the round meet the same filter as in the in-process run (and no two threads
+        write the filter)."""
+        if self.core.rounds_change_filter:
+            for step in rounds:
+                self.fusion.wait_done(step, self.cfg.wait_peers_s + FEEDBACK_MARGIN_S)

@@ -95,10 +95,20 @@ def robot_status(node, now: float):
              "checkpoint_step": node.checkpoint_step, "old_frames": loop.old_frames,
              "rejoins": node.rejoins, "seq_reanchored": inbox.admission.reanchored,
              "trust": trust_text(node.core.trust), "feedback": cfg.core.feedback.value,
-             "peer_trust": "off" if cfg.core.trust is None else "on"}
+             "peer_trust": "off" if cfg.core.trust is None else "on", **sighting_status(node.core)}
     if loop.catchup is not None:
         extra.update({k: v for k, v in loop.catchup.items() if k != "t0"})
     return Status(role="robot", id=cfg.robot, pid=os.getpid(), step=rec.step, lag_s=lag,
                   landmarks_local=int(node.core.filter.state.seen.sum()), landmarks_fused=fw.landmarks,
                   neff=float(node.core.filter.neff()), peers_alive=peers, peer_map_age_s=ages,
                   fusion_round_ms=fw.last_round_ms, **node.counters.snapshot(), extra=extra)
+
+
+def sighting_status(core) -> dict:
+    """``sightings`` on / off and, when on, how many of the robot's sightings were held, applied and
+    left out (``swarm.core.sightings.OUTCOMES``)."""
+    if core.cfg.sightings is None:
+        return {"sightings": "off"}
+    c = core.sightings.counts if core.sightings is not None else {}
+    return {"sightings": "on", "sightings_held": c.get("held", 0), "sightings_applied": c.get("applied", 0),
+            "sightings_left_out": sum(v for k, v in c.items() if k not in ("held", "applied"))}

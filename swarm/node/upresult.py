@@ -45,6 +45,7 @@ class RunFacts:
     optimum: Callable[[], dict | None] = lambda: None
     feedback: str = "off"  # the robots' --feedback
     trust: str = "on"  # the robots' --trust
+    sightings: str = "off"  # the robots' --sightings: on / off
 
 
 def finish(watch: Watcher, outcome: Outcome, facts: RunFacts, wall_s: Callable[[], float],
@@ -99,7 +100,7 @@ def _evaluate(watch: Watcher, got, cut: bool, facts: RunFacts, wall: float, stat
     for rid, entry in sorted(watch.lost.items()):
         lost.append({**entry.as_json(), **({"local": lost_local(results[rid], truth)} if rid in results else {})})
     res.extra = {**res.extra, "partial": cut or bool(lost), "lost_robots": lost, "feedback": facts.feedback,
-                 "peer_trust": facts.trust}
+                 "peer_trust": facts.trust, "sightings": facts.sightings}
     metrics, written = write(res, statuses, wall, facts.out, facts.plots,
                              None if cut else facts.optimum())
     print_summary(metrics, facts.out, written)

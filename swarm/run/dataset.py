@@ -21,11 +21,13 @@ from swarm.run.setup import dataset_core, make_core
 
 def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParams = FusionParams(), seed: int = 1,
                 progress: Callable[[int], None] | None = None, feedback: Feedback = Feedback.OFF,
-                trust: bool = True) -> RunResult:
+                trust: bool = True, sightings: bool = False) -> RunResult:
     """Run the cores over plan ``p``; progress gets the percentage of frames done; trust : as
-    ``swarm.run.simulate.simulate``."""
+    ``swarm.run.simulate.simulate``; sightings : the robots weigh their particles by their
+    measurements of each other (``swarm.core.sightings``)."""
     sc = p.scenario
-    cores = {r.id: make_core(dataset_core(p, i, seed, methods, fusion, feedback=feedback, trust=trust),
+    cores = {r.id: make_core(dataset_core(p, i, seed, methods, fusion, feedback=feedback, trust=trust,
+                                          sightings=sightings),
                              lambda: sc.landmarks,
                              lambda: 0.0)
              for i, r in enumerate(sc.robots)}
@@ -44,6 +46,9 @@ def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParam
     res = dataset_result(p, build_run_result(sc, seed, records, truth, sc.landmarks, list(methods)))
     res.extra["feedback"] = Feedback(feedback).value
     res.extra["peer_trust"] = "on" if trust else "off"
+    res.extra["sightings"] = "on" if sightings else "off"
+    if sightings:  # what became of each robot's sightings (swarm.core.sightings.OUTCOMES)
+        res.extra["sighting_counts"] = {rid: dict(c.sightings.counts) for rid, c in cores.items() if c.sightings}
     if not sc.known_starts:
         res.alignment = {rid: c.alignment.report() for rid, c in cores.items() if c.alignment is not None}
     return res

@@ -15,6 +15,7 @@ import numpy as np
 from sim.dataset_plan import DatasetPlan
 from sim.scenario import Scenario, ScenarioError
 from swarm.core.feedback import Feedback
+from swarm.core.sightings import SightingParams
 from swarm.core.fusion.fuse import Association
 from swarm.core.fusion.trust import TrustParams
 from swarm.core.fusion.rules import RULES, shared_frame_conflict
@@ -68,10 +69,11 @@ def scenario_core(sc: Scenario, index: int, seed: int, methods: Sequence[str] = 
 
 def dataset_core(p: DatasetPlan, index: int, seed: int, methods: Sequence[str] = (),
                  fusion: FusionParams = FusionParams(), peer_ttl_s: float = PEER_TTL_S,
-                 feedback: Feedback = Feedback.OFF, trust: bool = True) -> CoreConfig:
+                 feedback: Feedback = Feedback.OFF, trust: bool = True, sightings: bool = False) -> CoreConfig:
     """Robot ``index`` of a dataset plan: its planned rounds, the unicycle model, the dataset's noise
     (``trust`` as ``scenario_core``); with ``p.scenario.known_starts`` False the filter starts at
-    (0, 0, 0) instead of the ground-truth start and peers are aligned by the barcodes' ids."""
+    (0, 0, 0) instead of the ground-truth start and peers are aligned by the barcodes' ids;
+    sightings : its measurements of the other robots weigh its particles (``swarm.core.sightings``)."""
     sc = p.scenario
     spec = sc.robots[index]
     rp = p.robot[spec.id]
@@ -79,4 +81,5 @@ def dataset_core(p: DatasetPlan, index: int, seed: int, methods: Sequence[str] =
     start = spec.start if sc.known_starts else np.zeros(3)
     return CoreConfig(spec.id, index, start, sc.params, seed, schedule, check_methods(methods, sc.known_starts),
                       fusion, Association.ID, sc.faults, Motion.UNICYCLE, len(sc.landmarks), len(sc.robots), peer_ttl_s,
-                      Feedback(feedback), TrustParams() if trust else None, sc.known_starts)
+                      Feedback(feedback), TrustParams() if trust else None, sc.known_starts,
+                      sightings=SightingParams() if sightings else None)

@@ -71,4 +71,5 @@ def simulate(scenario: Scenario, seed: int, methods: Sequence[str] = (),
         res.alignment = {rid: c.alignment.report() for rid, c in cores.items() if c.alignment is not None}
     res.extra["feedback"] = Feedback(feedback).value
     res.extra["peer_trust"] = "on" if trust else "off"
+    res.extra["sightings"] = "off"  # the simulated world measures no robots (swarm.cli.common.check_sightings)
     return res

@@ -1,0 +1,64 @@
+"""Robot sightings through real processes: ``cslam up --dataset mrclam:SLICE --sightings`` in lockstep
+equals the in-process replay with sightings (local maps bit for bit, fused maps within 1e-6 m), the
+sightings change the maps (so the equality is not that of two runs ignoring them), and metrics.json
+and each robot's Status say they were on."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.core.feedback import Feedback
+from swarm.run.dataset import replay_plan
+from sim.dataset_plan import plan
+
+SLICE = Path(__file__).parent / "data" / "mrclam_slice"
+CLI = [sys.executable, "-m", "swarm.cli.main"]
+METHODS = ["mp", "robust"]
+
+
+@pytest.fixture(scope="module")
+def replays():
+    p = plan(SLICE)
+    return {on: replay_plan(p, METHODS, feedback=Feedback.CI, sightings=on) for on in (False, True)}
+
+
+def test_sightings_change_the_maps_on_the_slice(replays):
+    counts = replays[True].extra["sighting_counts"]
+    assert counts["r2"]["applied"] > 20 and counts["r4"]["applied"] > 0  # r2 sees r1 / r3 / r5 on the slice
+    assert not np.array_equal(replays[True].final_local["r2"].xy, replays[False].final_local["r2"].xy)
+
+
+@pytest.mark.parametrize("sightings", [False, True])
+def test_up_lockstep_with_feedback_equals_the_in_process_replay(tmp_path, replays, sightings):
+    """Also the regression test of a hang: with feedback a dataset robot waited for its round before
+    acknowledging its step, and its peers reach that round at later ticks (timed out at 80 s)."""
+    ref, out = replays[sightings], tmp_path / "up"
+    proc = subprocess.run(CLI + ["up", "--dataset", f"mrclam:{SLICE}", "--out", str(out), "--no-plots", "--no-progress",
+                                 "--timeout", "80", "--pace", "lockstep", "--fusion", ",".join(METHODS),
+                                 "--feedback", "ci"] + (["--sightings"] if sightings else []),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = np.load(out / "maps.npz")
+    for rid, m in ref.final_local.items():
+        assert np.array_equal(got[f"local_{rid}_xy"], m.xy), rid  # bit for bit
+    for method, per in ref.final_fused.items():
+        for rid, f in per.items():
+            np.testing.assert_allclose(got[f"fused_{method}_{rid}_xy"], f.positions, rtol=0, atol=1e-6)
+    assert json.loads((out / "metrics.json").read_text())["sightings"] == ("on" if sightings else "off")
+    extra = json.loads((out / "status.json").read_text())["r2"]["extra"]
+    if sightings:
+        assert extra["sightings_applied"] == ref.extra["sighting_counts"]["r2"]["applied"]
+    else:
+        assert extra["sightings"] == "off"
+
+
+def test_sightings_without_a_dataset_is_a_usage_error(tmp_path):
+    proc = subprocess.run(CLI + ["simulate", "--scenario", "paper-square", "--sightings", "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--sightings needs --dataset" in proc.stderr
+    assert not (tmp_path / "o").exists()
