@@ -217,7 +217,11 @@ def main() -> None:
         from sim.dataset_plan import plan
         from swarm.report.summary import dataset_optimum
 
-        optimum = dataset_optimum(plan(args.dataset, t_end=args.duration))["optimum"]["landmark_rmse_m"]
+        blocks = dataset_optimum(plan(args.dataset, t_end=args.duration), args.sightings)
+        optimum = blocks["optimum"]["landmark_rmse_m"]
+        if args.sightings:
+            print(f"batch optimum with the sightings (optimum_sightings): "
+                  f"{blocks['optimum_sightings']['landmark_rmse_m']:.3f} m\n")
     runs = [r for r in results if r["robots"] == FIVE]
     span = "whole run" if args.duration is None else f"first {args.duration:g} s"
     print(f"MRCLAM {Path(args.dataset).name}, {span}, seeds {args.seeds}, 5 robots, feedback {args.feedback} "

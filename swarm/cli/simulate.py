@@ -31,7 +31,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     add_unknown_starts_arg(p)
     p.add_argument("--optimum", action="store_true",
                    help="also compute the centralised batch optimum (GTSAM; ~6 s of CPU on paper-square) "
-                        "and list it as the methods optimum / optimum_solo")
+                        "and list it as the methods optimum / optimum_solo (with --sightings also "
+                        "optimum_sightings, the robots' measurements of each other in the graph too)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="force the progress bar on/off (default: on a terminal)")
@@ -72,7 +73,7 @@ def optimum_blocks(args, sc, p) -> dict | None:
 
     if not args.optimum:
         return None
-    return dataset_optimum(p) if p is not None else scenario_optimum(sc, args.seed)
+    return dataset_optimum(p, args.sightings) if p is not None else scenario_optimum(sc, args.seed)
 
 
 def run_dataset(args, p, methods: list[str]):

@@ -118,9 +118,11 @@ class Odometry:
     cov: np.ndarray
 
 
-def keyframe_rows(frames: Sequence[Frame]) -> np.ndarray:
-    """Keyframe rows (K + 1,): 0 (the start) and i + 1 for every observed frame i."""
-    return np.concatenate([[0], 1 + np.flatnonzero([f.observed for f in frames])]).astype(np.int64)
+def keyframe_rows(frames: Sequence[Frame], extra: Sequence[int] = ()) -> np.ndarray:
+    """Keyframe rows (K + 1,): 0 (the start), i + 1 for every observed frame i, and the ``extra``
+    rows (robot sightings: ``sighting_links``), sorted, unique."""
+    rows = np.concatenate([[0], 1 + np.flatnonzero([f.observed for f in frames]), np.asarray(extra, np.int64)])
+    return np.unique(rows.astype(np.int64))
 
 
 def _control_jacobians(frames, motion, d, G, end) -> np.ndarray:
@@ -143,14 +145,14 @@ def _control_jacobians(frames, motion, d, G, end) -> np.ndarray:
 
 
 def keyframe_odometry(frames: Sequence[Frame], motion: MotionModel, Q: np.ndarray,
-                      floor=ODOMETRY_FLOOR) -> Odometry:
+                      floor=ODOMETRY_FLOOR, extra: Sequence[int] = ()) -> Odometry:
     """Odometry between the keyframes of one robot's frames (trailing controls are dropped).
 
     Q : (2, 2) control noise covariance per step; floor : (3,) sigmas
-    added to each factor (keeps single-step intervals, rank 2, invertible).
-    Sigma_k = sum_{i in interval k} J_i Q J_i^T + diag(floor^2).
+    added to each factor (keeps single-step intervals, rank 2, invertible); extra : more keyframe
+    rows (``keyframe_rows``). Sigma_k = sum_{i in interval k} J_i Q J_i^T + diag(floor^2).
     """
-    rows = keyframe_rows(frames)
+    rows = keyframe_rows(frames, extra)
     t0 = frames[0].t - frames[0].dt if frames else 0.0
     times = np.concatenate([[t0], [frames[r - 1].t for r in rows[1:]]])
     used = list(frames[: rows[-1]])
@@ -191,9 +193,50 @@ class RobotData:
 
 
 def robot_data(track: RobotTrack, index: int, motion: MotionModel, Q: np.ndarray,
-               floor=ODOMETRY_FLOOR) -> RobotData:
-    """Keyframe odometry (Q (2, 2) per-step control noise, floor (3,) sigmas) and per-keyframe observations."""
-    odo = keyframe_odometry(track.frames, motion, Q, floor)
+               floor=ODOMETRY_FLOOR, extra: Sequence[int] = ()) -> RobotData:
+    """Keyframe odometry (Q (2, 2) per-step control noise, floor (3,) sigmas; ``extra`` keyframe rows)
+    and per-keyframe observations."""
+    odo = keyframe_odometry(track.frames, motion, Q, floor, extra)
     empty = (np.zeros((0, 2)), np.zeros(0, dtype=np.int64))
     obs = [empty] + [(track.frames[r - 1].z, track.frames[r - 1].ids) for r in odo.rows[1:]]
     return RobotData(track, index, odo, [o[0] for o in obs], [np.asarray(o[1], np.int64) for o in obs])
+
+
+@dataclass(frozen=True)
+class SightingLink:
+    """A robot sighting as a factor between two robots' poses: observer track a after ``row_a`` of
+    its frames (the frame that carries it), the seen track b after ``row_b`` of its frames (its last
+    frame at or before that time), z (2,) range [m], bearing [rad]."""
+
+    a: int
+    row_a: int
+    b: int
+    row_b: int
+    z: np.ndarray
+
+
+def sighting_links(tracks: Sequence[RobotTrack], max_gap_s: float = 0.25) -> list[SightingLink]:
+    """Every sighting in ``tracks``' frames of another robot of ``tracks`` whose frames have one within
+    ``max_gap_s`` [s] before it (the filters' rule, ``swarm.core.sightings``); in frame order."""
+    index = {tr.robot: i for i, tr in enumerate(tracks)}
+    times = [np.array([f.t for f in tr.frames]) for tr in tracks]
+    out = []
+    for a, tr in enumerate(tracks):
+        for n, f in enumerate(tr.frames):
+            for peer, z in zip(f.robots_seen, f.z_robots):
+                b = index.get(peer)
+                if b is None or b == a:
+                    continue
+                row_b = int(np.searchsorted(times[b], f.t, side="right"))  # state after row_b frames
+                if row_b and f.t - times[b][row_b - 1] <= max_gap_s:
+                    out.append(SightingLink(a, n + 1, b, row_b, np.asarray(z, float)))
+    return out
+
+
+def sighting_rows(links: Sequence[SightingLink], n_tracks: int) -> list[list[int]]:
+    """Per track, the keyframe rows its links need (``keyframe_rows``' extra)."""
+    rows: list[list[int]] = [[] for _ in range(n_tracks)]
+    for s in links:
+        rows[s.a].append(s.row_a)
+        rows[s.b].append(s.row_b)
+    return rows

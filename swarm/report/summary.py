@@ -9,8 +9,9 @@ from swarm.core.metrics import first_seen_trend, landmark_errors, map_errors, na
 from swarm.core.motion import UnicycleModel
 from swarm.report.alignment import alignment_metrics
 from swarm.report.trust import trust_metrics
-from swarm.run.optimum import (DATASET_OPTIONS, optimum_anchored, optimum_from_frames, optimum_metrics,
-                               per_robot_block, scenario_problem)
+from swarm.run.optimum import (DATASET_OPTIONS, metrics_block, optimum_anchored, optimum_from_frames,
+                               optimum_metrics, per_robot_block, robot_tracks, scenario_problem)
+from swarm.run.optimum_solve import batch_map
 from swarm.run.optimum_graph import SolveOptions
 from swarm.run.simulate import RunResult
 
@@ -101,10 +102,17 @@ def scenario_optimum(sc, seed: int) -> dict:
     return _optimum_blocks(scenario_problem(sc, seed), sc, SolveOptions())
 
 
-def dataset_optimum(p) -> dict:
-    """The same blocks of a dataset plan (``sim.dataset_plan.DatasetPlan``)."""
+def dataset_optimum(p, sightings: bool = False) -> dict:
+    """The same blocks of a dataset plan (``sim.dataset_plan.DatasetPlan``); with ``sightings``
+    also ``optimum_sightings``, the joint graph with the robots' measurements of each other."""
     starts = {r.id: r.start for r in p.scenario.robots}
-    return _optimum_blocks((p.frames, starts, p.scenario.params, UnicycleModel()), p.scenario, DATASET_OPTIONS)
+    problem = (p.frames, starts, p.scenario.params, UnicycleModel())
+    blocks = _optimum_blocks(problem, p.scenario, DATASET_OPTIONS)
+    if sightings and len(p.frames) > 1:
+        joint = batch_map(robot_tracks(p.frames, starts), *problem[2:],
+                          dataclasses.replace(DATASET_OPTIONS, sightings=True))
+        blocks["optimum_sightings"] = metrics_block(joint, p.scenario.landmarks)
+    return blocks
 
 
 def _optimum_blocks(problem: tuple, sc, options) -> dict:

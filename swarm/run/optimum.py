@@ -27,7 +27,7 @@ from swarm.core.params import Params
 from swarm.run.optimum_graph import SolveOptions
 from swarm.run.optimum_solve import BatchResult, batch_map
 
-OPTIMUM_METHODS = ("optimum", "optimum_solo", "optimum_anchored")  # the method blocks this module makes
+OPTIMUM_METHODS = ("optimum", "optimum_solo", "optimum_anchored", "optimum_sightings")  # the blocks made here
 METRIC_KEYS = ("landmark_rmse_m", "x_err_m", "y_err_m", "mean_err_m")
 
 # A real robot: heavy-tailed range-bearing (Huber at the usual 95%-efficiency 1.345); a floor of
@@ -149,7 +149,8 @@ def optimum_for_dataset(folder: str | Path, robots: Sequence[str] | None = None,
     return optimum_from_frames(frames, starts, params, UnicycleModel(), options)
 
 
-def _block(result: BatchResult, truth: np.ndarray) -> dict:
+def metrics_block(result: BatchResult, truth: np.ndarray) -> dict:
+    """A metrics.json method block of ``result``'s map against true landmarks (M, 2) [m]."""
     errs = map_errors(result.ids, result.xy, truth)
     block = {key: errs[key] for key in METRIC_KEYS}
     block.update(landmarks=errs["n"], solve_s=round(result.solve_s, 3))
@@ -162,11 +163,12 @@ def optimum_metrics(maps: dict, truth: np.ndarray) -> dict:
     "optimum": the joint map's errors; "optimum_solo": the errors averaged over robots (as the
     "fastslam2" block averages the local maps), with each robot's own block under "robots".
     """
-    return {"optimum": _block(maps["optimum"], truth), "optimum_solo": per_robot_block(maps["optimum_solo"], truth)}
+    return {"optimum": metrics_block(maps["optimum"], truth),
+            "optimum_solo": per_robot_block(maps["optimum_solo"], truth)}
 
 
 def per_robot_block(per: Mapping[str, BatchResult], truth: np.ndarray) -> dict:
     """The errors of robot -> BatchResult averaged over robots, each robot's own block under "robots"
     (``optimum_solo``; ``optimum_anchored``, the floor of fused maps with unknown starts)."""
-    blocks = {r: _block(m, truth) for r, m in per.items()}
+    blocks = {r: metrics_block(m, truth) for r, m in per.items()}
     return {**{key: nanmean([b[key] for b in blocks.values()]) for key in METRIC_KEYS}, "robots": blocks}

@@ -37,6 +37,8 @@ class SolveOptions:
         relinearisation [m / rad]; updates between relinearisation checks).
     relative_tol, absolute_tol : Levenberg-Marquardt stopping tolerances on the graph error.
     max_iterations : LM iteration cap.  marginals : compute landmark marginal covariances.
+    sightings : also the robots' measurements of each other, one range-bearing factor between the
+        two poses each (``swarm.core.optimum.sighting_links``; noise and kernel as the landmarks').
     """
 
     start_sigma: tuple[float, float, float] = START_SIGMA
@@ -50,6 +52,7 @@ class SolveOptions:
     absolute_tol: float = 1e-10
     max_iterations: int = 100
     marginals: bool = True
+    sightings: bool = False
 
 
 def pose_key(index: int, k: int) -> int:
@@ -98,6 +101,16 @@ def keyframe_factors(data: RobotData, k: int, sigma_r: float, sigma_b: float,
     br = [gtsam.BearingRangeFactor2D(key, int(j), gtsam.Rot2(float(zb)), float(zr), br_noise)
           for (zr, zb), j in zip(data.z[k], data.ids[k])]
     return pose, br
+
+
+def sighting_factor(key_a: int, key_b: int, z: np.ndarray, sigma_r: float, sigma_b: float,
+                    options: SolveOptions = SolveOptions()):
+    """BearingRangeFactorPose2: pose ``key_a`` measured pose ``key_b``'s position at z (2,) range [m],
+    bearing [rad], noise (sigma_b, sigma_r) (Huber as ``options``)."""
+    import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
+
+    return gtsam.BearingRangeFactorPose2(key_a, key_b, gtsam.Rot2(float(z[1])), float(z[0]),
+                                         range_bearing_noise(sigma_r, sigma_b, options.huber_k))
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,9 @@ from typing import Sequence
 import numpy as np
 
 from swarm.core.motion import MotionModel
-from swarm.core.optimum import RobotData, RobotTrack, compose, robot_data
+from swarm.core.optimum import RobotData, RobotTrack, SightingLink, compose, robot_data, sighting_links, sighting_rows
 from swarm.core.params import Params
-from swarm.run.optimum_graph import SolveOptions, keyframe_factors, pose2, pose_key
+from swarm.run.optimum_graph import SolveOptions, keyframe_factors, pose2, pose_key, sighting_factor
 
 __all__ = ["BatchResult", "RobotTrack", "SolveOptions", "batch_map"]
 
@@ -54,7 +54,8 @@ def _events(data: Sequence[RobotData]) -> list[tuple[int, int]]:
 class _Incremental:
     """The iSAM2 pass: adds keyframes in time order, guessing new values from the estimate."""
 
-    def __init__(self, data: Sequence[RobotData], params: Params, options: SolveOptions):
+    def __init__(self, data: Sequence[RobotData], params: Params, options: SolveOptions,
+                 links: Sequence[SightingLink] = ()):
         import gtsam  # lazy: gtsam ~0.2 s, needed by --optimum only
 
         isam_params = gtsam.ISAM2Params()
@@ -69,6 +70,14 @@ class _Incremental:
         self.last = {d.index: np.asarray(d.track.start, float) for d in data}  # latest pose guess
         self.last_key: dict[int, int] = {}  # robot index -> key of its latest keyframe
         self.landmarks: set[int] = set()
+        self.inserted: set[int] = set()
+        self.links: dict[int, list[tuple[int, object]]] = {}  # pose key -> (the other key, its factor)
+        for s in links:
+            ka = pose_key(s.a, int(np.searchsorted(data[s.a].odometry.rows, s.row_a)))
+            kb = pose_key(s.b, int(np.searchsorted(data[s.b].odometry.rows, s.row_b)))
+            f = sighting_factor(ka, kb, s.z, params.sigma_r, params.sigma_b, options)
+            self.links.setdefault(ka, []).append((kb, f))
+            self.links.setdefault(kb, []).append((ka, f))
 
     def add(self, i: int, k: int) -> None:
         """Keyframe k of robot i: its factors and initial guesses (pose, first-seen landmarks)."""
@@ -83,7 +92,9 @@ class _Incremental:
                 guess = pose[:2] + r * np.array([np.cos(bearing), np.sin(bearing)])  # polar to world
                 self.values.insert(int(j), guess)
         odo, br = keyframe_factors(d, k, p.sigma_r, p.sigma_b, self.options)
-        for f in odo + br:
+        self.inserted.add(pose_key(i, k))
+        sighted = [f for other, f in self.links.get(pose_key(i, k), []) if other in self.inserted]
+        for f in odo + br + sighted:  # a sighting joins once both of its poses are in
             self.new.add(f)
             self.graph.add(f)
 
@@ -147,12 +158,15 @@ def batch_map(tracks: Sequence[RobotTrack], params: Params, motion: MotionModel,
 
     params : sigma_r [m], sigma_b [rad] of the sensor and Q (2, 2) of the controls per step;
     motion : the vehicle model the controls drive (BicycleModel / UnicycleModel).
-    Keyframes: the start and every observed frame; the controls between two keyframes are
-    composed into one BetweenFactorPose2.
+    Keyframes: the start and every observed frame (with ``options.sightings`` also both ends of
+    every robot sighting, one BearingRangeFactorPose2 each); the controls between two keyframes
+    are composed into one BetweenFactorPose2.
     """
     t0 = time.perf_counter()
-    data = [robot_data(tr, i, motion, params.Q, options.odometry_floor) for i, tr in enumerate(tracks)]
-    incremental = _Incremental(data, params, options)
+    links = sighting_links(tracks) if options.sightings else []
+    extra = sighting_rows(links, len(tracks))
+    data = [robot_data(tr, i, motion, params.Q, options.odometry_floor, extra[i]) for i, tr in enumerate(tracks)]
+    incremental = _Incremental(data, params, options, links)
     initial = incremental.run(_events(data))
     values, iterations = _levenberg_marquardt(incremental.graph, initial, options)
     ids = np.array(sorted(incremental.landmarks), dtype=np.int64)
