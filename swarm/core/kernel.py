@@ -88,6 +88,21 @@ def pose_mean(w, pose):
 
 
 @njit(**JIT)
+def position_cov(w, pose, xy):
+    """(2, 2) weighted covariance sum_i w_i d_i d_i^T [m^2] of the positions of poses (N, 3) about
+    xy (2,), d_i = pose_i[:2] - xy; w (N,) summing to 1 (robot sightings' tracks)."""
+    a = b = c = 0.0
+    for i in range(pose.shape[0]):
+        dx, dy = pose[i, 0] - xy[0], pose[i, 1] - xy[1]
+        a += w[i] * dx * dx
+        b += w[i] * dx * dy
+        c += w[i] * dy * dy
+    out = np.empty((2, 2))
+    out[0, 0], out[0, 1], out[1, 0], out[1, 1] = a, b, b, c
+    return out
+
+
+@njit(**JIT)
 def _sample(xv, L, n, out):
     """out = xv + L n (3,) with the heading wrapped (multivariate_gauss.m); L Cholesky components."""
     l00, l10, l20, l11, l21, l22 = L

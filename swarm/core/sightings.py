@@ -58,9 +58,11 @@ class Waiting:
 
 
 def position_spread(w: np.ndarray, pose: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """(2, 2) weighted covariance [m^2] of the particles' positions pose (N, 3) about xy (2,); w (N,)."""
-    d = pose[:, :2] - xy[None]
-    return (w[:, None] * d).T @ d  # sum_i w_i d_i d_i^T
+    """(2, 2) weighted covariance sum_i w_i d_i d_i^T [m^2] of the particles' positions pose (N, 3)
+    about xy (2,), d_i = pose_i[:2] - xy; w (N,) normalised (``kernel.position_cov``, compiled)."""
+    from swarm.core import kernel  # noqa: PLC0415  lazy: numba, as in fastslam2.predict
+
+    return kernel.position_cov(w, pose, np.ascontiguousarray(xy[:2], dtype=float))
 
 
 def sighting_loglik(held: np.ndarray, p_b: np.ndarray, P_b: np.ndarray, z: np.ndarray, R: np.ndarray

@@ -38,6 +38,7 @@ def warm() -> float:
             ps = fastslam2.observe(ps, z, ids, 1, p.R, 1.0, draw_epoch(rng, p.particles))
     stratified_indices(np.full(4, 0.25), rng.random(4))
     kernel.pose_mean(np.full(4, 0.25), np.zeros((4, 3)))
+    kernel.position_cov(np.full(4, 0.25), np.zeros((4, 3)), np.zeros(2))  # robot sightings' tracks
     px, py = rng.normal(size=(2, 2, 5))  # two sets of 5 points [m], the weighted mean as start
     weiszfeld(px, py, np.full((2, 5), 0.2), np.stack((px.mean(1), py.mean(1)), axis=1), 1e-4, 100)
     _warm_fusion(rng)
