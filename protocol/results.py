@@ -84,7 +84,7 @@ class RobotResult(Message):
     final_fused_iterations: _arr("int64", "Z")
     #: peer -> first step at which this robot fused a map of it sharing a landmark with its own
     first_fused: dict[Name, Uint] = Field(default_factory=dict)
-    #: the robot's peer-trust changes in order (``swarm.core.robot.trust_change``: peer, step, from, to, ...)
+    #: the robot's peer-trust changes in order (``swarm.core.fusion.trust.trust_change``: peer, step, from, to, ...)
     trust_events: list[dict[EventKey, EventVal]] = Field(default_factory=list, max_length=100_000)
     #: unknown starts: the robot's ``swarm.core.align_swarm.SwarmAlignment.report()`` as JSON text (its
     #: accepted transforms, events, rounds, cycle failures); None with known starts. Read by

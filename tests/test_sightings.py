@@ -12,7 +12,8 @@ from swarm.core import fastslam2
 from swarm.core.frames import Frame
 from swarm.core.fusion.types import Track
 from swarm.core.particles import draw_epoch, init_particles
-from swarm.core.sightings import SightingParams, Sightings, TrackLog, position_spread, sighting_loglik
+from swarm.core.robot_sightings import TrackLog
+from swarm.core.sightings import SightingParams, Sightings, position_spread, sighting_loglik
 
 R = np.diag([0.15 ** 2, 0.03 ** 2])
 

@@ -62,3 +62,36 @@ def test_sightings_without_a_dataset_is_a_usage_error(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--sightings needs --dataset" in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_a_robot_restored_from_its_checkpoint_mid_run_goes_on_as_if_never_stopped(replays):
+    """r2 (which holds waiting sightings and its peers' tracks) is pickled and rebuilt halfway through
+    the in-process replay: every local map ends bit for bit as in the uninterrupted run."""
+    import pickle
+
+    from swarm.run.delivery import Delivery
+    from swarm.run.setup import dataset_core, make_core
+
+    p = plan(SLICE)
+    sc = p.scenario
+
+    def core(i):
+        cfg = dataset_core(p, i, 1, METHODS, feedback=Feedback.CI, sightings=True)
+        return make_core(cfg, lambda: sc.landmarks, lambda: 0.0)
+
+    cores = {r.id: core(i) for i, r in enumerate(sc.robots)}
+    delivery = Delivery(cores, None)
+    for rid, c in cores.items():
+        delivery.take(rid, c.begin())
+    delivery.deliver()
+    cursor = {rid: iter(fs) for rid, fs in p.frames.items()}
+    for n, rid in enumerate(p.order):
+        if n == len(p.order) // 2:
+            assert cores["r2"].sightings.waiting.waiting or cores["r2"].sightings.waiting.tracks
+            fresh = core(1)
+            fresh.load_state_dict(pickle.loads(pickle.dumps(cores["r2"].state_dict())))
+            cores["r2"] = fresh
+        delivery.take(rid, cores[rid].on_frame(next(cursor[rid])))
+        delivery.deliver()
+    for rid, c in cores.items():
+        assert np.array_equal(c.filter.local_map().xy, replays[True].final_local[rid].xy), rid

@@ -24,7 +24,7 @@ class RobotRecord:
     steps : the fusion rounds' steps; local[j] / fused[method][step] : maps at round j / step;
     final_local / final_fused[method] : the maps at the end; first_fused : peer -> first step
     at which a map of it sharing a landmark with ours was fused; trust_events : the changes of
-    its peer trust in order (``swarm.core.robot.trust_change`` records)."""
+    its peer trust in order (``swarm.core.fusion.trust.trust_change`` records)."""
 
     robot: str
     traj_est: np.ndarray
@@ -91,7 +91,7 @@ class Recorder:
             self.first_fused.setdefault(peer, step)
 
     def trust_event(self, ev: dict) -> None:
-        """A change of a peer's trust state (a ``swarm.core.robot.trust_change`` record)."""
+        """A change of a peer's trust state (a ``swarm.core.fusion.trust.trust_change`` record)."""
         with self.lock:
             self.trust_events.append(dict(ev))
 

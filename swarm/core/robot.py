@@ -26,17 +26,16 @@ from swarm.core.frames import Frame
 from swarm.core.fusion.ddf import Condenser
 from swarm.core.fusion.evidence import pair_medians
 from swarm.core.fusion.fuse import TRUST_RULES, Association, Prepared, fuse_prepared, prepare
-from swarm.core.fusion.trust import PeerTrust, TrustEvent, TrustState, is_trusted
+from swarm.core.fusion.trust import PeerTrust, is_trusted, trust_change
 from swarm.core.fusion.types import FusedMap, RobotMap
 from swarm.core.peers import PeerMaps, Stamped
 from swarm.core.record import Recorder
-from swarm.core import rangebearing as rb
-from swarm.core.sightings import Sightings, TrackLog, position_spread
+from swarm.core.robot_sightings import RobotSightings
 from swarm.core.smoothing import corrected_poses, smooth_shift
 from swarm.core.robot_types import CoreConfig, FuseDue, Fused, MapOut, Motion, fault_rng, filter_rng
 
 __all__ = ["CoreConfig", "FuseDue", "Fused", "MapOut", "Memo", "Motion", "Output", "RobotCore", "fault_rng",
-           "filter_rng", "trust_change"]
+           "filter_rng"]
 
 
 Output = MapOut | FuseDue
@@ -67,15 +66,15 @@ class RobotCore:
         self.trust = PeerTrust(cfg.robot, cfg.trust) if cfg.uses_trust else None
         self.alignment = None if cfg.known_starts or not cfg.fusing else SwarmAlignment(
             cfg.robot, cfg.seed, align_config(cfg.association is Association.ID, cfg.align_recheck_every))
-        shares = cfg.sightings is not None and cfg.n_robots > 1
-        self.track = TrackLog() if shares else None  # our poses since the last round, for the peers' sightings
-        self.sightings = Sightings(cfg.sightings) if shares and cfg.fusing else None
+        self.sightings = RobotSightings(cfg.sightings, cfg.fusing) if (
+            cfg.sightings is not None and cfg.n_robots > 1) else None
         self.last_t = 0.0  # time [s] of the last frame
 
     @property
     def rounds_change_filter(self) -> bool:
         """A fusion round writes the filter (feedback, robot sightings): a driver must not step it meanwhile."""
-        return self.cfg.feedback_method is not None or self.sightings is not None
+        weighs = self.sightings is not None and self.sightings.waiting is not None
+        return self.cfg.feedback_method is not None or weighs
 
     def begin(self) -> list[Output]:
         """The rounds before the robot's first frame (datasets)."""
@@ -93,10 +92,8 @@ class RobotCore:
         pose = self.filter.pose_estimate()
         self.recorder.pose(n, pose)
         self.last_t = float(frame.t)
-        if self.sightings is not None and frame.robots_seen:
-            self.filter.state = self.sightings.hold(self.filter.state, frame)
-        if self.track is not None:
-            self.track.add(frame.t, pose, position_spread(self.filter.weights, self.filter.state.pose, pose[:2]))
+        if self.sightings is not None:
+            self.sightings.on_frame(self.filter, frame, pose)
         if self.drift is not None:
             self.drift.advance(frame, pose)
         out = self._rounds(n, frame.t)
@@ -128,8 +125,8 @@ class RobotCore:
         date at the run's last round, else as ``Condenser.latest`` gives it (``round_step`` None:
         a summary between rounds, with the marginal already made)."""
         own = self.filter.summary(self.cfg.robot)
-        if self.track is not None and round_step is not None:
-            own = dataclasses.replace(own, track=self.track.take())
+        if self.sightings is not None and round_step is not None:
+            own = dataclasses.replace(own, track=self.sightings.track.take())
         if self.condenser is None:
             return own
         c = self.condenser
@@ -148,8 +145,8 @@ class RobotCore:
     def on_peer_map(self, robot: str, step: int, m: RobotMap) -> None:
         """Keep a peer's (admitted) summary of ``step`` (and its track, for our sightings)."""
         self.peers.put(robot, step, m)
-        if self.sightings is not None and m.track is not None:
-            self.sightings.take_track(robot, m.track)
+        if self.sightings is not None:
+            self.sightings.on_peer_track(robot, m.track)
 
     def on_peer_alive(self, robot: str, alive: bool) -> None:
         """A peer's liveliness changed (a lost peer's map is fused ``peer_ttl_s`` longer)."""
@@ -181,17 +178,8 @@ class RobotCore:
         self._record(due, inputs, fused)
         self._fold_back(due, inputs, fused)
         if self.sightings is not None:
-            self._weigh_sightings()
+            self.sightings.weigh(self.filter, self.last_t, {} if self.trust is None else self.trust.states)
         return fused
-
-    def _weigh_sightings(self) -> None:
-        """Weigh our particles by the sightings our peers' tracks now cover (``swarm.core.sightings``)."""
-        p, f = self.cfg.params, self.filter
-        states = {} if self.trust is None else self.trust.states  # a suspect's track still meets the gate
-        trusted = lambda r: states.get(r) is not TrustState.EXCLUDED  # noqa: E731
-        f.replace_state(self.sightings.apply(
-            f.state, self.last_t, trusted, lambda z: rb.observation_cov(z, p.sigma_r, p.sigma_b, p.range_ref)[0],
-            p.neff_ratio, f.rng))
 
     def _aligned(self, due: FuseDue, inputs: Mapping[str, Stamped], memo: Memo | None
                  ) -> tuple[dict[str, Stamped], tuple]:
@@ -245,40 +233,22 @@ class RobotCore:
             rec.fused_map(due.step, method, f)
         rec.fusion_finished(due.step)
 
+    def _parts(self) -> dict:
+        """The optional parts with a state of their own (None where the run has none)."""
+        return {"trust": self.trust, "alignment": self.alignment, "drift": self.drift, "condenser": self.condenser,
+                "sightings": self.sightings}
+
     def state_dict(self) -> dict:
-        """Everything needed to go on as if never stopped (the filter, its rng, the record)."""
-        return {"filter": self.filter.state_dict(), "frames": self.frames,
-                "recorder": self.recorder.state_dict(),
-                "trust": self.trust.state_dict() if self.trust is not None else None,
-                "alignment": self.alignment.state_dict() if self.alignment is not None else None,
-                "drift": self.drift.state_dict() if self.drift is not None else None,
-                "condenser": self.condenser.state_dict() if self.condenser is not None else None,
-                "sightings": self.sightings.state_dict() if self.sightings is not None else None,
-                "track": list(self.track.rows) if self.track is not None else None, "last_t": self.last_t}
+        """Everything needed to go on as if never stopped (the filter, its rng, the record, the parts)."""
+        return {"filter": self.filter.state_dict(), "frames": self.frames, "recorder": self.recorder.state_dict(),
+                "last_t": self.last_t, **{k: None if v is None else v.state_dict() for k, v in self._parts().items()}}
 
     def load_state_dict(self, d: dict) -> None:
         """Inverse of ``state_dict``."""
         self.filter.load_state_dict(d["filter"])
         self.frames = d["frames"]
         self.recorder.load_state_dict(d["recorder"])
-        if self.trust is not None and d.get("trust") is not None:
-            self.trust.load_state_dict(d["trust"])
-        if self.alignment is not None and d.get("alignment") is not None:
-            self.alignment.load_state_dict(d["alignment"])
-        if self.drift is not None and d.get("drift") is not None:
-            self.drift.load_state_dict(d["drift"])
-        if self.condenser is not None and d.get("condenser") is not None:
-            self.condenser.load_state_dict(d["condenser"])
-        if self.sightings is not None and d.get("sightings") is not None:
-            self.sightings.load_state_dict(d["sightings"])
-        if self.track is not None and d.get("track") is not None:
-            self.track.rows = list(d["track"])
         self.last_t = d.get("last_t", 0.0)
-
-
-def trust_change(ev: TrustEvent) -> dict:
-    """A TrustEvent as a plain record: peer, step, from / to (state values), agree / disagree
-    (votes), own_median (median d2 with us, None if we share no landmark), own_shared."""
-    med = None if not np.isfinite(ev.own_median) else round(float(ev.own_median), 3)
-    return {"peer": ev.peer, "step": int(ev.step), "from": ev.old.value, "to": ev.new.value,
-            "agree": int(ev.agree), "disagree": int(ev.disagree), "own_median": med, "own_shared": int(ev.own_shared)}
+        for key, part in self._parts().items():
+            if part is not None and d.get(key) is not None:
+                part.load_state_dict(d[key])

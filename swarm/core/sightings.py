@@ -193,23 +193,3 @@ class Sightings:
         self.waiting = [Waiting(t, p, z, k) for t, p, z, k in d["waiting"]]
         self.tracks = {p: Track(*a) for p, a in d["tracks"].items()}
         self.free, self.counts = list(d["free"]), dict(d["counts"])
-
-
-class TrackLog:
-    """The robot's own track since its last round summary (``Track``), frame by frame."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple[float, np.ndarray, np.ndarray]] = []
-
-    def add(self, t: float, xy: np.ndarray, cov: np.ndarray) -> None:
-        """One frame: time t [s], mean position xy (2,) [m], position covariance cov (2, 2) [m^2]."""
-        if not self.rows or t > self.rows[-1][0]:
-            self.rows.append((float(t), np.asarray(xy, dtype=float)[:2].copy(), cov))
-
-    def take(self) -> Track | None:
-        """The frames since the last ``take`` (None if none), and start again."""
-        if not self.rows:
-            return None
-        t, xy, cov = zip(*self.rows)
-        self.rows = []
-        return Track(np.array(t), np.array(xy), np.array(cov))

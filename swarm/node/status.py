@@ -109,6 +109,6 @@ def sighting_status(core) -> dict:
     left out (``swarm.core.sightings.OUTCOMES``)."""
     if core.cfg.sightings is None:
         return {"sightings": "off"}
-    c = core.sightings.counts if core.sightings is not None else {}
+    c = core.sightings.counts if core.sightings is not None else {}  # empty: a robot that does not fuse
     return {"sightings": "on", "sightings_held": c.get("held", 0), "sightings_applied": c.get("applied", 0),
             "sightings_left_out": sum(v for k, v in c.items() if k not in ("held", "applied"))}

@@ -1,6 +1,6 @@
 """The ``trust`` block of metrics.json: what each honest robot's peer trust did in a run.
 
-From ``RunResult.trust_events`` (``swarm.core.robot.trust_change`` records per honest robot)
+From ``RunResult.trust_events`` (``swarm.core.fusion.trust.trust_change`` records per honest robot)
 and the scenario's faults (the truth of who is faulty, known to the evaluation only):
 
 - ``events``: observer -> its trust changes in order (peer, step, from, to, votes, evidence);

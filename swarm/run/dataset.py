@@ -48,7 +48,8 @@ def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParam
     res.extra["peer_trust"] = "on" if trust else "off"
     res.extra["sightings"] = "on" if sightings else "off"
     if sightings:  # what became of each robot's sightings (swarm.core.sightings.OUTCOMES)
-        res.extra["sighting_counts"] = {rid: dict(c.sightings.counts) for rid, c in cores.items() if c.sightings}
+        res.extra["sighting_counts"] = {rid: c.sightings.counts for rid, c in cores.items()
+                                        if c.sightings is not None and c.sightings.counts}
     if not sc.known_starts:
         res.alignment = {rid: c.alignment.report() for rid, c in cores.items() if c.alignment is not None}
     return res

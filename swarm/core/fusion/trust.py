@@ -232,3 +232,11 @@ def admissible(own: RobotMap, peers: Mapping[str, RobotMap],
         raise ValueError(f"peers {missing} have no trust state")
     maps = admissible_maps([own] + list(peers.values()), {**trust, own.robot: TrustState.TRUSTED})
     return {m.robot: m for m in maps if m.robot != own.robot}
+
+
+def trust_change(ev: TrustEvent) -> dict:
+    """A TrustEvent as a plain record: peer, step, from / to (state values), agree / disagree
+    (votes), own_median (median d2 with us, None if we share no landmark), own_shared."""
+    med = None if not np.isfinite(ev.own_median) else round(float(ev.own_median), 3)
+    return {"peer": ev.peer, "step": int(ev.step), "from": ev.old.value, "to": ev.new.value,
+            "agree": int(ev.agree), "disagree": int(ev.disagree), "own_median": med, "own_shared": int(ev.own_shared)}
