@@ -47,6 +47,11 @@ def _complete(proc: subprocess.CompletedProcess, robots=("r1", "r2", "r3")) -> b
     return doc["complete"] and doc["world"] is not None and answered == set(robots)
 
 
+def _verified(proc: subprocess.CompletedProcess) -> bool:
+    """Complete, and no robot lists a peer unverified (each has seen its peers' summaries)."""
+    return _complete(proc) and all(not r["extra"].get("unverified") for r in json.loads(proc.stdout)["robots"])
+
+
 @pytest.fixture(scope="module")
 def swarm(tmp_path_factory):
     """A 3-robot ``cslam up`` at real time, registered in its own registry folder."""
@@ -59,7 +64,9 @@ def swarm(tmp_path_factory):
                                 env=_env(reg), stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
     try:
         entry = poll(lambda: next(iter(_entries(reg)), None), 30, "the registry entry")
-        poll(lambda: _complete(_status(reg, "--json", "--swarm", entry.swarm)), 60, "a complete answer", 0.5)
+        # robots list each other unverified until their first summaries, and a cold status does not wait
+        # for an unverified robot (test_membership_live.py): the calls below need the robots past that
+        poll(lambda: _verified(_status(reg, "--json", "--swarm", entry.swarm)), 60, "a complete answer", 0.5)
         yield proc, reg, entry, tmp
     finally:
         with contextlib.suppress(ProcessLookupError):
