@@ -33,6 +33,7 @@ BUILTINS = {
     "swarm-8": lambda: designs.swarm(8),
     "byzantine-5": designs.byzantine_5,
     "byzantine-2of5": designs.byzantine_2of5,
+    "convoy-3": designs.convoy_3,
 }
 
 

@@ -6,6 +6,8 @@ so the first common landmark is observed near step 2400 (the paper's rendezvous)
 ``swarm-N``: N robots on the same loop, evenly phased.  Landmarks line both sides of the
 route so that 3-8 are in range at a time (checked in tests/test_scenarios.py).
 ``byzantine-5`` / ``byzantine-2of5``: swarm-5 with one / two robots publishing corrupted maps.
+``convoy-3``: three robots one behind the other on the loop, 12 m apart, each in the view of the
+one behind it (robot sightings, ``--sightings``).
 """
 from __future__ import annotations
 
@@ -71,6 +73,18 @@ def swarm(n: int, steps: int = 4500) -> dict:
         robots.append({"id": f"r{i + 1}", "start": start, "waypoints": wps, "loops": 2})
     return {"name": f"swarm-{n}", "landmarks": roadside_landmarks(), "robots": robots,
             "steps": steps, "params": {}}
+
+
+CONVOY_GAP = 12.0  # [m] between the robots of convoy-3, well inside the sensor's 30 m
+
+
+def convoy_3() -> dict:
+    """Three robots one behind the other (r1 last), CONVOY_GAP apart, one loop each (convoy-3)."""
+    robots = []
+    for i in range(3):
+        start, wps = route_from(i * CONVOY_GAP)
+        robots.append({"id": f"r{i + 1}", "start": start, "waypoints": wps, "loops": 1})
+    return {"name": "convoy-3", "landmarks": roadside_landmarks(), "robots": robots, "steps": 4500, "params": {}}
 
 
 def byzantine_5() -> dict:

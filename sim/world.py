@@ -1,9 +1,14 @@
 """The simulated world: true vehicles on their routes, noisy controls and observations.
 
 Each robot has its own random stream (``seed``, robot index), so frames do not depend
-on which other robots exist or on what the filters do with them.
+on which other robots exist or on what the filters do with them. At an observation step a
+robot also measures the other robots in its sensor's view (range and bearing to their true
+positions, the landmarks' sensor model: the frame's robot sightings), from a stream of its own
+(``sighting_rng``), so its landmark observations are the same with or without other robots.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -18,6 +23,11 @@ def world_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng([seed, 0, index])
 
 
+def sighting_rng(seed: int, index: int) -> np.random.Generator:
+    """Random stream of robot ``index``'s measurements of the other robots."""
+    return np.random.default_rng([seed, 3, index])
+
+
 class World:
     """Steps every robot of ``scenario`` together; ``step`` is the integer step counter."""
 
@@ -28,6 +38,7 @@ class World:
         self.poses = {r.id: r.start.astype(float).copy() for r in scenario.robots}
         self._drivers = {r.id: Driver(r.waypoints, r.loops) for r in scenario.robots}
         self._rngs = {r.id: world_rng(seed, i) for i, r in enumerate(scenario.robots)}
+        self._sight_rngs = {r.id: sighting_rng(seed, i) for i, r in enumerate(scenario.robots)}
 
     @property
     def landmarks(self) -> np.ndarray:
@@ -51,7 +62,21 @@ class World:
                 frames[rid] = Frame(rid, k, k * p.dt, p.dt, u, True, z, ids)
             else:
                 frames[rid] = Frame(rid, k, k * p.dt, p.dt, u)
+        if self.is_observation_step(k) and len(frames) > 1:
+            frames = self._sightings(frames)
         return frames
+
+    def _sightings(self, frames: dict[str, Frame]) -> dict[str, Frame]:
+        """The frames with each robot's measurements of the others, once every robot has moved."""
+        ids = list(self.poses)
+        where = np.array([self.poses[r][:2] for r in ids])
+        out = {}
+        for i, rid in enumerate(ids):
+            others = [j for j in range(len(ids)) if j != i]
+            z, seen = observe(self.poses[rid], where[others], self.params, self._sight_rngs[rid])
+            out[rid] = frames[rid] if not len(seen) else dataclasses.replace(
+                frames[rid], robots_seen=tuple(ids[others[j]] for j in seen), z_robots=z)
+        return out
 
     def done(self) -> bool:
         """True once the scenario's step count is reached."""

@@ -36,7 +36,9 @@ def test_sightings_change_the_maps_on_the_slice(replays):
 @pytest.mark.parametrize("sightings", [False, True])
 def test_up_lockstep_with_feedback_equals_the_in_process_replay(tmp_path, replays, sightings):
     """Also the regression test of a hang: with feedback a dataset robot waited for its round before
-    acknowledging its step, and its peers reach that round at later ticks (timed out at 80 s)."""
+    acknowledging its step, and its peers reach that round at later ticks (timed out at 80 s); and of a
+    race: a peer's track taken after its summary was in ``peers``, where the fusion thread may already
+    weigh the round without it (r4 applied 1 of 7 sightings in 1 run of ~7)."""
     ref, out = replays[sightings], tmp_path / "up"
     proc = subprocess.run(CLI + ["up", "--dataset", f"mrclam:{SLICE}", "--out", str(out), "--no-plots", "--no-progress",
                                  "--timeout", "80", "--pace", "lockstep", "--fusion", ",".join(METHODS),
@@ -57,10 +59,12 @@ def test_up_lockstep_with_feedback_equals_the_in_process_replay(tmp_path, replay
         assert extra["sightings"] == "off"
 
 
-def test_sightings_without_a_dataset_is_a_usage_error(tmp_path):
-    proc = subprocess.run(CLI + ["simulate", "--scenario", "paper-square", "--sightings", "--out", str(tmp_path / "o")],
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "--sightings needs --dataset" in proc.stderr
+@pytest.mark.parametrize("extra, why", [(["--unknown-starts"], "--sightings needs known starts"),
+                                        (["--fusion", "none"], "--sightings needs a fusion rule")])
+def test_sightings_where_they_cannot_work_are_a_usage_error(tmp_path, extra, why):
+    proc = subprocess.run(CLI + ["simulate", "--scenario", "paper-square", "--sightings", "--out", str(tmp_path / "o")]
+                          + extra, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and why in proc.stderr
     assert not (tmp_path / "o").exists()
 
 
@@ -95,3 +99,21 @@ def test_a_robot_restored_from_its_checkpoint_mid_run_goes_on_as_if_never_stoppe
         delivery.deliver()
     for rid, c in cores.items():
         assert np.array_equal(c.filter.local_map().xy, replays[True].final_local[rid].xy), rid
+
+
+def test_up_lockstep_on_a_simulated_convoy_equals_simulate(tmp_path):
+    """The simulated world's sightings (convoy-3) through real processes: local maps bit for bit."""
+    from sim.builtins import load
+    from swarm.run.simulate import simulate
+
+    sc = load("convoy-3", 800, None)
+    ref = simulate(sc, 1, METHODS, feedback=Feedback.CI, sightings=True)
+    assert sum(c["applied"] for c in ref.extra["sighting_counts"].values()) > 100
+    out = tmp_path / "up"
+    args = ["--steps", "800", "--out", str(out), "--no-plots", "--no-progress", "--timeout", "80", "--pace", "lockstep",
+            "--fusion", ",".join(METHODS), "--feedback", "ci", "--sightings"]
+    proc = subprocess.run(CLI + ["up", "--scenario", "convoy-3", *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = np.load(out / "maps.npz")
+    for rid, m in ref.final_local.items():
+        assert np.array_equal(got[f"local_{rid}_xy"], m.xy), rid

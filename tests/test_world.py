@@ -45,3 +45,26 @@ def test_frames_do_not_depend_on_other_robots():
     for _ in range(50):
         fa, fb = a.advance()["r1"], b.advance()["r1"]
         assert np.array_equal(fa.control, fb.control) and np.array_equal(fa.z, fb.z)
+
+
+def test_robots_in_view_are_measured_from_a_stream_of_their_own():
+    """convoy-3's robots see the ones ahead at every observation step (paper-square's never come
+    within the sensor's 30 m): range-bearing to the true position, within 4 sigma, and the landmark
+    observations stay those a robot alone would make (test above)."""
+    import dataclasses
+
+    sc = builtin("convoy-3")
+    world, alone = World(sc, 2), World(dataclasses.replace(sc, robots=sc.robots[:1]), 2)
+    seen, p = 0, sc.params
+    for _ in range(2000):
+        frames, solo = world.advance(), alone.advance()
+        assert np.array_equal(frames["r1"].z, solo["r1"].z) and not solo["r1"].robots_seen
+        for rid, f in frames.items():
+            assert f.observed or not f.robots_seen
+            for peer, z in zip(f.robots_seen, f.z_robots):
+                d = world.poses[peer][:2] - world.poses[rid][:2]
+                bearing = np.arctan2(d[1], d[0]) - world.poses[rid][2]
+                assert abs(z[0] - np.hypot(*d)) < 4 * p.sigma_r
+                assert abs((z[1] - bearing + np.pi) % (2 * np.pi) - np.pi) < 4 * p.sigma_b
+                seen += 1
+    assert seen == 3 * 2000 // sc.params.observe_every  # r1 sees r2 and r3, r2 sees r3

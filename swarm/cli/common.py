@@ -77,18 +77,17 @@ def add_feedback_arg(p: argparse.ArgumentParser) -> None:
 def add_sightings_arg(p: argparse.ArgumentParser) -> None:
     """``--sightings``: robots weigh their particles by their measurements of each other (``check_sightings``)."""
     p.add_argument("--sightings", action="store_true",
-                   help="dataset runs: each robot's range-bearing measurements of the other robots (MRCLAM's "
-                        "robot barcodes) weigh its particles against the measured robot's own track, sent with "
-                        "its summaries (docs/design.md, sightings); needs fusion and known starts")
+                   help="each robot's range-bearing measurements of the other robots (MRCLAM's robot barcodes; "
+                        "in a simulated world, the robots in its sensor's view) weigh its particles against the "
+                        "measured robot's own track, sent with its summaries (docs/design.md, robot sightings); "
+                        "needs fusion and known starts")
 
 
-def check_sightings(on: bool, dataset: bool, known_starts: bool, methods: list[str]) -> None:
-    """UsageError where ``--sightings`` cannot work: without a dataset (the simulated world measures
-    no robots), with unknown starts (a peer's track is in its own frame) or without fusion."""
+def check_sightings(on: bool, known_starts: bool, methods: list[str]) -> None:
+    """UsageError where ``--sightings`` cannot work: with unknown starts (a peer's track is in its
+    own frame) or without fusion (the tracks come with the round summaries)."""
     if not on:
         return
-    if not dataset:
-        raise UsageError("--sightings needs --dataset: the simulated world does not measure robots")
     if not known_starts:
         raise UsageError("--sightings needs known starts: a peer's track is in its own frame with --unknown-starts")
     if not methods:

@@ -8,8 +8,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from sim.builtins import load
-from swarm.cli.common import (SCENARIO_HELP, HelpFormatter, add_feedback_arg, add_unknown_starts_arg, parse_methods,
-                              scenario_with_params, with_starts)
+from swarm.cli.common import (SCENARIO_HELP, HelpFormatter, add_feedback_arg, add_sightings_arg, add_unknown_starts_arg,
+                              check_sightings, parse_methods, scenario_with_params, with_starts)
 from swarm.cli.errors import UsageError
 from swarm.cli.progress import progress_bar
 from swarm.cli.run_params import PARAM_HELP
@@ -39,13 +39,15 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="force the progress bar on/off (default: on a terminal)")
     add_feedback_arg(p)
+    add_sightings_arg(p)
     add_unknown_starts_arg(p)
     p.set_defaults(run=run, association="id")
     return p
 
 
-def _collect(sc, methods, seeds, jobs, progress, optimum: bool = False, loop: tuple = ("off", True)) -> list[dict]:
-    """Every seed's record (``swarm.report.seeds.run_seed``); loop : (feedback, trust) of the robots."""
+def _collect(sc, methods, seeds, jobs, progress, optimum: bool = False,
+             loop: tuple = ("off", True, False)) -> list[dict]:
+    """Every seed's record (``swarm.report.seeds.run_seed``); loop : (feedback, trust, sightings) of the robots."""
     from swarm.report.seeds import run_seed  # noqa: PLC0415  lazy: scipy.stats and the run, ~1 s
 
     records = []
@@ -67,11 +69,13 @@ def run(args) -> int:
         raise UsageError("--seeds must be >= 1")
     sc = with_starts(scenario_with_params(load(args.scenario, args.steps, args.fuse_every), args), args)
     methods = parse_methods(args.fusion, sc, args.association)
+    check_sightings(args.sightings, sc.known_starts, methods)
     out = prepare_dir(args.out)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     records = _collect(sc, methods, seeds, args.jobs, args.progress, args.optimum,
-                       (args.feedback, args.trust == "on"))
-    floors = ["optimum", "optimum_solo"] + ([] if sc.known_starts else ["optimum_anchored"])
+                       (args.feedback, args.trust == "on", args.sightings))
+    floors = (["optimum", "optimum_solo"] + ([] if sc.known_starts else ["optimum_anchored"])
+              + (["optimum_sightings"] if args.sightings else []))
     reference = floors if args.optimum else []
     summary = write_experiment(Path(out), sc, ["fastslam2"] + methods + reference, records)
     print(summary)

@@ -115,7 +115,7 @@ def config_from_args(args):
         raise UsageError("--checkpoint-every, --peer-ttl, --stall-timeout, --wait-peers and --world-timeout "
                          "must be >= 0")
     methods = parse_methods(args.fusion, sc, args.association if p is None else "id")
-    check_sightings(args.sightings, p is not None, sc.known_starts, methods)
+    check_sightings(args.sightings, sc.known_starts, methods)
     i = ids.index(args.id)
     if p is not None:
         core = dataset_core(dataclasses.replace(p, scenario=sc), i, args.seed, methods, peer_ttl_s=args.peer_ttl,
@@ -124,7 +124,7 @@ def config_from_args(args):
     else:
         core = scenario_core(sc, i, args.seed, methods, association=args.association,
                              publish_every=args.publish_every or 0, peer_ttl_s=args.peer_ttl, feedback=args.feedback,
-                             trust=args.trust == "on")
+                             trust=args.trust == "on", sightings=args.sightings)
     return RobotConfig(core, sc, args.swarm, pace, wait_peers_s=args.wait_peers,
                        state_dir=args.state_dir, checkpoint_every=args.checkpoint_every, resume=args.resume,
                        world_timeout_s=args.world_timeout, stall_s=args.stall_timeout,

@@ -50,7 +50,7 @@ def run(args) -> int:
     p = dataset_plan(args) if args.dataset is not None else None
     sc = p.scenario if p is not None else scenario(args)
     methods = parse_methods(args.fusion, sc, args.association)
-    check_sightings(args.sightings, p is not None, sc.known_starts, methods)
+    check_sightings(args.sightings, sc.known_starts, methods)
     out = prepare_dir(args.out)
     with contextlib.nullcontext() if args.no_plots else Painters() as painter:  # they import matplotlib meanwhile
         t0 = time.perf_counter()
@@ -59,7 +59,7 @@ def run(args) -> int:
         else:
             with progress_bar(sc.steps, f"{sc.name} seed {args.seed}", args.progress, unit="step") as update:
                 res = simulate(sc, args.seed, methods, association=args.association, progress=update,
-                               feedback=args.feedback, trust=args.trust == "on")
+                               feedback=args.feedback, trust=args.trust == "on", sightings=args.sightings)
         wall = time.perf_counter() - t0
         metrics = build_metrics(res, wall, optimum_blocks(args, sc, p))
         written = write_outputs(res, metrics, out, painter)
@@ -73,7 +73,7 @@ def optimum_blocks(args, sc, p) -> dict | None:
 
     if not args.optimum:
         return None
-    return dataset_optimum(p, args.sightings) if p is not None else scenario_optimum(sc, args.seed)
+    return dataset_optimum(p, args.sightings) if p is not None else scenario_optimum(sc, args.seed, args.sightings)
 
 
 def run_dataset(args, p, methods: list[str]):

@@ -101,7 +101,7 @@ def _setup(args):
     for rid, spec in _faults(args.fault, sc).items():
         sc = with_fault(sc, parse_fault(rid, spec))
     methods = parse_methods(args.fusion, sc)
-    check_sightings(args.sightings, dataset is not None, sc.known_starts, methods)
+    check_sightings(args.sightings, sc.known_starts, methods)
     if args.secure is not None:
         _check_secure(args.secure, sc)
     try:

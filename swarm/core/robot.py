@@ -143,10 +143,11 @@ class RobotCore:
         return MapOut(step, float(t), self.filter.pose_estimate(), m, at_round)
 
     def on_peer_map(self, robot: str, step: int, m: RobotMap) -> None:
-        """Keep a peer's (admitted) summary of ``step`` (and its track, for our sightings)."""
-        self.peers.put(robot, step, m)
+        """Keep a peer's (admitted) summary of ``step`` and, first, its track for our sightings: a robot
+        process's fusion thread may fuse the round as soon as the summary is in ``peers``."""
         if self.sightings is not None:
             self.sightings.on_peer_track(robot, m.track)
+        self.peers.put(robot, step, m)
 
     def on_peer_alive(self, robot: str, alive: bool) -> None:
         """A peer's liveliness changed (a lost peer's map is fused ``peer_ttl_s`` longer)."""

@@ -12,8 +12,9 @@ from swarm.run.optimum import OPTIMUM_METHODS
 
 def ratio_floor(records: list[dict]) -> str | None:
     """The batch optimum the ratio column is read against: ``optimum_anchored`` when every record has it
-    (unknown starts: a fused map lives in its robot's frame), else ``optimum``, else None."""
-    for floor in ("optimum_anchored", "optimum"):
+    (unknown starts: a fused map lives in its robot's frame), else ``optimum_sightings`` (the robots used
+    their measurements of each other: so does the floor), else ``optimum``, else None."""
+    for floor in ("optimum_anchored", "optimum_sightings", "optimum"):
         if records and all(f"{floor}.rmse" in r for r in records):
             return floor
     return None
@@ -57,6 +58,9 @@ def markdown(scenario: str, table: list[dict], pairs: list[dict], factors: dict 
     if ratio:
         lines += ["", "`optimum`: the centralised batch MAP (GTSAM, every honest robot's odometry and "
                   "observations, known association and starts); `optimum_solo`: each robot's own, averaged."]
+        if table[0]["floor"] == "optimum_sightings":
+            lines += ["`optimum_sightings` (`--sightings`): the same graph with the robots' measurements of each "
+                      "other, one range-bearing factor between two poses each; the ratio column is read against it."]
         if table[0]["floor"] == "optimum_anchored":
             lines += ["`optimum_anchored` (unknown starts): the same graph with only the fusing robot's start "
                       "known, the best map in the frame its fused map is evaluated in, averaged over robots."]

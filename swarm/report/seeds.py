@@ -42,12 +42,12 @@ def fused_errors(res: RunResult, method: str, ids: np.ndarray) -> float:
 
 
 def run_seed(scenario: Scenario, seed: int, methods: Sequence[str], fusion: FusionParams,
-             optimum: bool = False, feedback: str = "off", trust: bool = True) -> dict:
+             optimum: bool = False, feedback: str = "off", trust: bool = True, sightings: bool = False) -> dict:
     """One seed: final RMSE, post-rendezvous error, NEES, fault factors when faults exist, and
-    with ``optimum`` the batch optimum's RMSE (``swarm.run.optimum``); feedback / trust : the
-    robots' (``swarm.run.simulate.simulate``)."""
-    res = simulate(scenario, seed, methods, fusion, feedback=feedback, trust=trust)
-    m = build_metrics(res, 0.0, scenario_optimum(scenario, seed) if optimum else None)
+    with ``optimum`` the batch optimum's RMSE (``swarm.run.optimum``); feedback / trust / sightings :
+    the robots' (``swarm.run.simulate.simulate``)."""
+    res = simulate(scenario, seed, methods, fusion, feedback=feedback, trust=trust, sightings=sightings)
+    m = build_metrics(res, 0.0, scenario_optimum(scenario, seed, sightings) if optimum else None)
     robots = m["robots"].values()
     rec = {"seed": seed, "rendezvous_step": m["rendezvous_step"],
            "median_nees": float(np.median([r.get("median_nees", np.nan) for r in robots])),

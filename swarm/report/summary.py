@@ -96,10 +96,13 @@ def robot_weights(res: RunResult) -> dict:
     return out
 
 
-def scenario_optimum(sc, seed: int) -> dict:
+def scenario_optimum(sc, seed: int, sightings: bool = False) -> dict:
     """The ``optimum`` / ``optimum_solo`` method blocks of a simulated run (GTSAM; seconds of CPU),
-    and with unknown starts ``optimum_anchored`` (one solve per robot)."""
-    return _optimum_blocks(scenario_problem(sc, seed), sc, SolveOptions())
+    with unknown starts ``optimum_anchored`` (one solve per robot), with ``sightings``
+    ``optimum_sightings`` (``dataset_optimum``)."""
+    problem = scenario_problem(sc, seed)
+    return _optimum_blocks(problem, sc, SolveOptions()) | (_with_sightings(problem, sc, SolveOptions())
+                                                            if sightings else {})
 
 
 def dataset_optimum(p, sightings: bool = False) -> dict:
@@ -108,11 +111,16 @@ def dataset_optimum(p, sightings: bool = False) -> dict:
     starts = {r.id: r.start for r in p.scenario.robots}
     problem = (p.frames, starts, p.scenario.params, UnicycleModel())
     blocks = _optimum_blocks(problem, p.scenario, DATASET_OPTIONS)
-    if sightings and len(p.frames) > 1:
-        joint = batch_map(robot_tracks(p.frames, starts), *problem[2:],
-                          dataclasses.replace(DATASET_OPTIONS, sightings=True))
-        blocks["optimum_sightings"] = metrics_block(joint, p.scenario.landmarks)
-    return blocks
+    return blocks | (_with_sightings(problem, p.scenario, DATASET_OPTIONS) if sightings else {})
+
+
+def _with_sightings(problem: tuple, sc, options: SolveOptions) -> dict:
+    """{"optimum_sightings": the joint graph with the robots' measurements of each other} (none for one robot)."""
+    frames, starts, params, motion = problem
+    if len(frames) < 2:
+        return {}
+    joint = batch_map(robot_tracks(frames, starts), params, motion, dataclasses.replace(options, sightings=True))
+    return {"optimum_sightings": metrics_block(joint, sc.landmarks)}
 
 
 def _optimum_blocks(problem: tuple, sc, options) -> dict:

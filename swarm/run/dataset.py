@@ -15,7 +15,7 @@ from swarm.core.feedback import Feedback
 from swarm.core.fusion.types import FusionParams
 from swarm.core.params import Params
 from swarm.run.delivery import Delivery
-from swarm.run.result import RunResult, build_run_result, dataset_result
+from swarm.run.result import RunResult, build_run_result, dataset_result, sighting_extra
 from swarm.run.setup import dataset_core, make_core
 
 
@@ -46,10 +46,7 @@ def replay_plan(p: DatasetPlan, methods: Sequence[str] = (), fusion: FusionParam
     res = dataset_result(p, build_run_result(sc, seed, records, truth, sc.landmarks, list(methods)))
     res.extra["feedback"] = Feedback(feedback).value
     res.extra["peer_trust"] = "on" if trust else "off"
-    res.extra["sightings"] = "on" if sightings else "off"
-    if sightings:  # what became of each robot's sightings (swarm.core.sightings.OUTCOMES)
-        res.extra["sighting_counts"] = {rid: c.sightings.counts for rid, c in cores.items()
-                                        if c.sightings is not None and c.sightings.counts}
+    res.extra.update(sighting_extra(cores, sightings))
     if not sc.known_starts:
         res.alignment = {rid: c.alignment.report() for rid, c in cores.items() if c.alignment is not None}
     return res

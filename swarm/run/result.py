@@ -112,3 +112,12 @@ def dataset_result(p, res: RunResult) -> RunResult:
                               traj_true=true, traj_times=dict(p.times))
     out.extra = {**res.extra, "dataset": p.extra()}
     return out
+
+
+def sighting_extra(cores: dict, sightings: bool) -> dict:
+    """metrics.json's ``sightings`` (on / off) and, when on, ``sighting_counts``: per fusing robot
+    what became of its sightings (``swarm.core.sightings.OUTCOMES``)."""
+    if not sightings:
+        return {"sightings": "off"}
+    return {"sightings": "on", "sighting_counts": {rid: c.sightings.counts for rid, c in cores.items()
+                                                   if c.sightings is not None and c.sightings.counts}}

@@ -54,17 +54,19 @@ def condenser_for(cfg: CoreConfig) -> SoloSmoother | None:
 def scenario_core(sc: Scenario, index: int, seed: int, methods: Sequence[str] = (),
                   fusion: FusionParams = FusionParams(), association: Association = Association.ID,
                   publish_every: int = 0, peer_ttl_s: float = PEER_TTL_S, feedback: Feedback = Feedback.OFF,
-                  trust: bool = True) -> CoreConfig:
+                  trust: bool = True, sightings: bool = False) -> CoreConfig:
     """Robot ``index`` of scenario ``sc``: rounds every ``sc.params.fuse_every`` steps and at the last;
     trust : ``robust`` judges the peers (``swarm.core.fusion.trust``, default parameters); with
-    ``sc.known_starts`` False the filter starts at (0, 0, 0), the origin of the robot's own frame."""
+    ``sc.known_starts`` False the filter starts at (0, 0, 0), the origin of the robot's own frame;
+    sightings : as ``dataset_core``."""
     spec = sc.robots[index]
     schedule = RoundSchedule.periodic(sc.steps, sc.params.fuse_every, publish_every)
     start = spec.start if sc.known_starts else np.zeros(3)
     return CoreConfig(spec.id, index, start, sc.params, seed, schedule,
                       check_methods(methods, sc.known_starts, association), fusion, Association(association),
                       sc.faults, Motion.BICYCLE, len(sc.landmarks), len(sc.robots),
-                      peer_ttl_s, Feedback(feedback), TrustParams() if trust else None, sc.known_starts)
+                      peer_ttl_s, Feedback(feedback), TrustParams() if trust else None, sc.known_starts,
+                      sightings=SightingParams() if sightings else None)
 
 
 def dataset_core(p: DatasetPlan, index: int, seed: int, methods: Sequence[str] = (),

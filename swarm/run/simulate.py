@@ -19,7 +19,7 @@ from swarm.core.fusion.fuse import Association
 from swarm.core.fusion.types import FusionParams
 from swarm.core.robot import RobotCore
 from swarm.run.delivery import Delivery
-from swarm.run.result import RunResult, build_run_result
+from swarm.run.result import RunResult, build_run_result, sighting_extra
 from swarm.run.setup import make_core, scenario_core
 
 
@@ -40,17 +40,18 @@ def association_report(cores: dict[str, RobotCore], mode: Association) -> dict |
 def simulate(scenario: Scenario, seed: int, methods: Sequence[str] = (),
              fusion: FusionParams = FusionParams(), association: Association = Association.ID,
              progress: Callable[[int], None] | None = None, feedback: Feedback = Feedback.OFF,
-             trust: bool = True) -> RunResult:
+             trust: bool = True, sightings: bool = False) -> RunResult:
     """Run ``scenario`` for its steps with seed ``seed``; fuse with ``methods`` every fuse_every steps.
 
     feedback : fold the fused map back into the filters (``swarm.core.feedback``).
     trust : ``robust`` judges the peers (``swarm.core.fusion.trust``); False: robust without trust.
+    sightings : the robots weigh their particles by their measurements of each other (``swarm.core.sightings``).
     progress : called with the number of steps done (for a progress bar).
     """
     association = Association(association)
     world = World(scenario, seed)
     cores = {r.id: make_core(scenario_core(scenario, i, seed, methods, fusion, association, feedback=feedback,
-                                           trust=trust),
+                                           trust=trust, sightings=sightings),
                              lambda: scenario.landmarks, lambda: 0.0) for i, r in enumerate(scenario.robots)}
     delivery = Delivery(cores, scenario.comm_range)
     true = {rid: np.empty((scenario.steps + 1, 3)) for rid in cores}
@@ -71,5 +72,6 @@ def simulate(scenario: Scenario, seed: int, methods: Sequence[str] = (),
         res.alignment = {rid: c.alignment.report() for rid, c in cores.items() if c.alignment is not None}
     res.extra["feedback"] = Feedback(feedback).value
     res.extra["peer_trust"] = "on" if trust else "off"
-    res.extra["sightings"] = "off"  # the simulated world measures no robots (swarm.cli.common.check_sightings)
+    res.extra.update(sighting_extra(cores, sightings))
     return res
+
