@@ -1,8 +1,9 @@
 """Robot sightings: a robot's range-bearing measurements of its peers, as cooperative constraints.
 
-When robot a measures peer b at time t (MRCLAM's robot barcodes: ``Frame.robots_seen``), every
-particle i of a keeps its pose x_i(t) (``ParticleSet.held``, resampled with the particles: a
-FastSLAM particle is a path hypothesis, so a measurement of its past pose may weigh it). b's next
+When robot a measures peer b at time t (``Frame.robots_seen``: MRCLAM's robot barcodes, or the
+simulated world's robots in view), every particle i of a keeps its pose x_i(t) (``ParticleSet.held``,
+resampled with the particles: a FastSLAM particle is a path hypothesis, so a measurement of its
+past pose may weigh it). b's next
 round summary carries its track (``Track``: its mean position and its particles' position
 covariance at each frame). At a's next fusion round each waiting sighting that b's track covers
 reweights a's particles by the measurement's likelihood at their past poses,
@@ -15,9 +16,9 @@ then resamples (stratified) when Neff < neff_ratio N. The floor stands for what 
 filter covariance leaves out. Nothing of a's data comes back to it this way unless b folded it in
 (feedback, or b's own sightings of a): the floor is also the margin for that, not an exact account.
 A sighting is left out (counted) when peer trust excluded its peer (a suspect's track still
-has to meet the gate), when b's track has no frame within
-``max_gap_s`` before t, when the particles' weighted median Mahalanobis distance exceeds ``gate``
-(b's track is not where a sees it), or when it waited longer than ``max_wait_s``.
+has to meet the gate), when b's track has no frame within ``max_gap_s`` before t, when the
+particles' weighted median Mahalanobis distance exceeds ``gate`` (b's track is not where a sees
+it), or when it waited longer than ``max_wait_s``.
 """
 from __future__ import annotations
 
