@@ -128,3 +128,12 @@ def test_track_log_hands_over_the_frames_since_the_last_take():
     got = log.take()
     assert np.array_equal(got.t, [0.1, 0.2, 0.3]) and log.take() is None
     assert np.allclose(got.cov[0], np.cov(pose[:, :2].T, bias=True), atol=1e-12)
+
+
+def test_the_summary_line_adds_up_the_robots_sightings():
+    from swarm.report.table import sighting_lines
+
+    counts = {"r1": {"held": 10, "applied": 7, "excluded": 0, "untracked": 1, "gated": 0, "expired": 0},
+              "r2": {"held": 5, "applied": 2, "excluded": 0, "untracked": 0, "gated": 2, "expired": 0}}
+    assert sighting_lines(counts) == ["sightings: 9 of 15 applied (1 untracked, 2 gated, 3 still waiting at the end)"]
+    assert sighting_lines(None) == [] and sighting_lines({}) == []

@@ -59,6 +59,16 @@ def print_summary(metrics: dict, out, written: list[Path], console=None) -> None
     console.print(summary_table(metrics))
     for warning in metrics.get("warnings", []):  # robots that never met, pairs that never fused
         console.print(Text(f"warning: {warning}"), soft_wrap=True)
-    for line in trust_lines(metrics.get("trust")):
+    for line in trust_lines(metrics.get("trust")) + sighting_lines(metrics.get("sighting_counts")):
         console.print(Text(line), soft_wrap=True)
     console.print(Text(outputs_line(out, written)), soft_wrap=True)
+
+
+def sighting_lines(counts: dict | None) -> list[str]:
+    """One line: what became of the robots' sightings, summed over robots (none without ``--sightings``)."""
+    if not counts:
+        return []
+    total = {k: sum(c.get(k, 0) for c in counts.values()) for k in next(iter(counts.values()))}
+    total["still waiting at the end"] = total.get("held", 0) - sum(v for k, v in total.items() if k != "held")
+    left = ", ".join(f"{v} {k}" for k, v in total.items() if k not in ("held", "applied") and v)
+    return [f"sightings: {total.get('applied', 0)} of {total.get('held', 0)} applied" + (f" ({left})" if left else "")]
