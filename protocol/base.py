@@ -185,8 +185,8 @@ TRACK_SYM_TOL = 1e-9  # |cov_xy - cov_yx| allowed in a track covariance, relativ
 
 
 def check_track(msg) -> None:
-    """The robot-sightings track of a MapSummary / MapUpdate: none of track_t (T,) [s], track_xy
-    (T, 2) [m] and track_cov (T, 2, 2) [m^2], or all three (equal T: their shared dim symbol, a
+    """The robot-sightings track of a MapSummary / MapUpdate: none of track_t (TF,) [s], track_xy
+    (TF, 2) [m] and track_cov (TF, 2, 2) [m^2], or all three (equal TF: their shared dim symbol, a
     "shape" error), t finite (``ArraySpec``) and strictly increasing, each covariance symmetric
     (within ``TRACK_SYM_TOL`` times its trace) with a non-negative diagonal."""
     parts = (msg.track_t, msg.track_xy, msg.track_cov)

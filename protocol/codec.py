@@ -41,7 +41,7 @@ ALLOWED_DTYPES = ("float32", "float64", "int16", "int32", "int64", "bool", "uint
 _ENVELOPE = frozenset(("dtype", "shape", "data"))
 _MAX_NDIM = 8
 _DIM_LIMIT = {"N": "max_particles", "L": "max_landmarks", "K": "max_landmarks",
-              "M": "max_landmarks", "D": "max_landmarks"}
+              "M": "max_landmarks", "D": "max_landmarks", "J": "max_robots", "TF": "max_track"}
 
 M = TypeVar("M", bound=Message)
 Expected = type[Message] | tuple[type[Message], ...] | None
@@ -56,12 +56,16 @@ class Limits:
     max_landmarks : landmark/observation counts L, K, M (and D, ids a MapUpdate drops).
     max_array_elems : elements of any single array (and size of any axis), and of the
         positions (L, N, 2) a MapUpdate expands to.
+    max_robots : robots J one SensorFrame says it measured (robot sightings).
+    max_track : frames TF of the track a MapSummary or MapUpdate carries (a round's frames).
     """
 
     max_bytes: int = 8 * 1024 * 1024
     max_particles: int = 10_000
     max_landmarks: int = 10_000
     max_array_elems: int = 1 << 22
+    max_robots: int = 1_000
+    max_track: int = 100_000
 
 
 DEFAULT_LIMITS = Limits()

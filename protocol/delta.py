@@ -205,8 +205,8 @@ def marginal_fields(m: RobotMap) -> dict:
 
 
 def track_fields(m: RobotMap) -> dict:
-    """The track_* fields of a message carrying summary ``m`` (empty without a track): track_t (T,) [s],
-    track_xy (T, 2) [m], track_cov (T, 2, 2) [m^2], float64."""
+    """The track_* fields of a message carrying summary ``m`` (empty without a track): track_t (TF,) [s],
+    track_xy (TF, 2) [m], track_cov (TF, 2, 2) [m^2], float64."""
     tr = m.track
     if tr is None:
         return {}

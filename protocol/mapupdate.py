@@ -47,7 +47,7 @@ class MapUpdate(Message):
     landmarks (U + V = sum(counts) - L); dropped (D,) int64 sorted unique ids removed since
     the base, not in ids (empty in a full update). Decoded positions (L, N, 2): ``protocol.compact``.
     marginal_ids (M,) int64 / marginal_mean (M, 2) float64 [m] / marginal_info (K, K) float64 [1/m^2]
-    and track_t (T,) float64 [s] / track_xy (T, 2) float64 [m] / track_cov (T, 2, 2) float64 [m^2]: as
+    and track_t (TF,) float64 [s] / track_xy (TF, 2) float64 [m] / track_cov (TF, 2, 2) float64 [m^2]: as
     ``MapSummary``'s (``check_marginal``, ``check_track``), None without; whole in every update, full or delta.
     """
 
@@ -74,9 +74,9 @@ class MapUpdate(Message):
     marginal_ids: _arr("int64", "M", nullable=True) = None  # the ddf marginal, as ``MapSummary``'s:
     marginal_mean: _arr("float64", "M", 2, nullable=True) = None  # whole in every update, full or delta
     marginal_info: _arr("float64", "K", "K", nullable=True) = None
-    track_t: _arr("float64", "T", nullable=True) = None  # the robot's track, as ``MapSummary``'s: whole in
-    track_xy: _arr("float64", "T", 2, nullable=True) = None  # every update, full or delta
-    track_cov: _arr("float64", "T", 2, 2, nullable=True) = None
+    track_t: _arr("float64", "TF", nullable=True) = None  # the robot's track, as ``MapSummary``'s: whole in
+    track_xy: _arr("float64", "TF", 2, nullable=True) = None  # every update, full or delta
+    track_cov: _arr("float64", "TF", 2, 2, nullable=True) = None
 
     #: the codec bounds L * N * 2 (the expanded positions) by ``Limits.max_array_elems``
     expands: ClassVar[tuple[str | int, ...]] = ("L", "N", 2)

@@ -125,7 +125,7 @@ class MapSummary(Message):
     seq >= 0 strictly increasing per robot (checked by ``protocol.guard``); frame : ``MapFrame``.
     marginal_ids / marginal_mean / marginal_info : the ddf rule's condensed marginal of the robot's
     own data (``swarm.core.fusion.types.Condensed``; ``check_marginal``), None without ddf.
-    track_t (T,) float64 [s] / track_xy (T, 2) float64 [m] / track_cov (T, 2, 2) float64 [m^2] : the
+    track_t (TF,) float64 [s] / track_xy (TF, 2) float64 [m] / track_cov (TF, 2, 2) float64 [m^2] : the
     robot's poses since its last summary, for robot sightings (``swarm.core.fusion.types.Track``;
     ``check_track``), None without them.
     """
@@ -145,9 +145,9 @@ class MapSummary(Message):
     marginal_ids: _arr("int64", "M", nullable=True) = None
     marginal_mean: _arr("float64", "M", 2, nullable=True) = None
     marginal_info: _arr("float64", "K", "K", nullable=True) = None
-    track_t: _arr("float64", "T", nullable=True) = None
-    track_xy: _arr("float64", "T", 2, nullable=True) = None
-    track_cov: _arr("float64", "T", 2, 2, nullable=True) = None
+    track_t: _arr("float64", "TF", nullable=True) = None
+    track_xy: _arr("float64", "TF", 2, nullable=True) = None
+    track_cov: _arr("float64", "TF", 2, 2, nullable=True) = None
 
     def _check(self) -> None:
         check_marginal(self)

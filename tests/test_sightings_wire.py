@@ -252,3 +252,22 @@ def test_edge_tracks_are_valid(kind):
     without = msg.replace(track_t=None, track_xy=None, track_cov=None)
     old = {k: v for k, v in raw(without).items() if not k.startswith("track_")}  # an older sender
     assert decode(msgpack.packb(old)) == without
+
+
+def test_the_counts_of_sightings_and_track_frames_have_their_own_caps():
+    """J (robots one frame measured) and T (track frames) are refused as too_large over
+    ``Limits.max_robots`` / ``max_track``, not only by the per-array element cap."""
+    from protocol.codec import Limits
+
+    rng = np.random.default_rng(12)
+    f = encode(SensorFrame.from_frame(frame(rng, ("r2", "r3", "r4"))))
+    assert decode(f, limits=Limits(max_robots=3)).robots_seen == ["r2", "r3", "r4"]
+    with pytest.raises(ProtocolError) as exc:
+        decode(f, limits=Limits(max_robots=2))
+    assert exc.value.reason == "too_large" and "J=3" in str(exc.value)
+    for name, msg in _messages(np.random.default_rng(13)).items():
+        data = encode(msg)
+        assert decode(data, limits=Limits(max_track=5)).track_t.shape == (5,), name
+        with pytest.raises(ProtocolError) as exc:
+            decode(data, limits=Limits(max_track=4))
+        assert exc.value.reason == "too_large" and "TF=5" in str(exc.value), name
