@@ -25,6 +25,7 @@ import numpy as np
 from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, array_specs
 from protocol.errors import MALFORMED, SCHEMA, SHAPE, TOO_LARGE, VERSION, ProtocolError
 from protocol.events import ChaosEvent
+from protocol.framebatch import SensorFrames
 from protocol.mapupdate import MapUpdate
 from protocol.messages import MESSAGE_TYPES as CORE_TYPES
 from protocol.results import RobotResult, TruthLog
@@ -32,16 +33,18 @@ from protocol.results import RobotResult, TruthLog
 __all__ = ["ALLOWED_DTYPES", "Limits", "DEFAULT_LIMITS", "MESSAGE_TYPES", "encode", "decode"]
 
 #: kind literal -> model class: every wire message (``protocol.messages``, ``protocol.mapupdate``),
-#: the end-of-run collection messages (``protocol.results``) and up's chaos events
-#: (``protocol.events``); the decoder's dispatch table
+#: the end-of-run collection messages (``protocol.results``), up's chaos events
+#: (``protocol.events``) and a paced world's frame bursts (``protocol.framebatch``); the decoder's dispatch table
 MESSAGE_TYPES: dict[str, type[Message]] = {**CORE_TYPES, "map_update": MapUpdate, "robot_result": RobotResult,
-                                           "truth_log": TruthLog, "chaos_event": ChaosEvent}
+                                           "truth_log": TruthLog, "chaos_event": ChaosEvent,
+                                           "sensor_frames": SensorFrames}
 
 ALLOWED_DTYPES = ("float32", "float64", "int16", "int32", "int64", "bool", "uint8", "uint16")
 _ENVELOPE = frozenset(("dtype", "shape", "data"))
 _MAX_NDIM = 8
 _DIM_LIMIT = {"N": "max_particles", "L": "max_landmarks", "K": "max_landmarks",
-              "M": "max_landmarks", "D": "max_landmarks", "J": "max_robots", "TF": "max_track"}
+              "M": "max_landmarks", "D": "max_landmarks", "J": "max_robots", "TF": "max_track",
+              "B": "max_batch", "BR": "max_batch"}
 
 M = TypeVar("M", bound=Message)
 Expected = type[Message] | tuple[type[Message], ...] | None
@@ -58,6 +61,7 @@ class Limits:
         positions (L, N, 2) a MapUpdate expands to.
     max_robots : robots J one SensorFrame says it measured (robot sightings).
     max_track : frames TF of the track a MapSummary or MapUpdate carries (a round's frames).
+    max_batch : frames B of one SensorFrames (a paced world's burst).
     """
 
     max_bytes: int = 8 * 1024 * 1024
@@ -66,6 +70,7 @@ class Limits:
     max_array_elems: int = 1 << 22
     max_robots: int = 1_000
     max_track: int = 100_000
+    max_batch: int = 10_000
 
 
 DEFAULT_LIMITS = Limits()

@@ -38,6 +38,7 @@ from typing import TypeVar
 from protocol import keys
 from protocol.codec import DEFAULT_LIMITS, Limits, decode
 from protocol.mapupdate import MapUpdate
+from protocol.framebatch import SensorFrames
 from protocol.errors import DUPLICATE, IMPLAUSIBLE_SEQ, REASONS, SPOOFED, STALE, ProtocolError
 from protocol.messages import (CommGraph, FusedMapMessage, GroundTruth, MapSummary, Message,
                                SensorFrame, Status, StepDone)
@@ -46,7 +47,7 @@ M = TypeVar("M", bound=Message)
 
 #: message class -> key topics a robot-sent message of that class may arrive on.
 _ROBOT_TOPICS: dict[type[Message], tuple[str, ...]] = {
-    SensorFrame: ("frames", "archive"), MapSummary: ("map",), FusedMapMessage: ("fused",),
+    SensorFrame: ("frames", "archive"), SensorFrames: ("frames",), MapSummary: ("map",), FusedMapMessage: ("fused",),
     StepDone: ("done",), Status: ("status",), MapUpdate: ("map",),
 }
 #: message class -> builder of its one swarm-level key (world-sent messages).

@@ -11,9 +11,11 @@ from hypothesis import strategies as st
 
 from protocol.codec import MESSAGE_TYPES, Limits, decode, encode
 from protocol.errors import ProtocolError
+from protocol.framebatch import SensorFrames
 from protocol.mapupdate import MapUpdate
 from protocol.messages import (CommGraph, FusedMapMessage, GroundTruth, MapSummary,
                                Message, SensorFrame, Status, StepDone)
+from swarm.core.frames import Frame
 from tests.compact_support import random_update
 
 FUZZ = settings(derandomize=True, max_examples=120, deadline=None,
@@ -24,7 +26,7 @@ ints = st.integers(-(2**63), 2**64 - 1)  # what msgpack can carry
 BAD_FLOATS = [math.nan, math.inf, -math.inf]
 WRONG = [b"\x00", {"$": b""}, [None], "zz$"]  # no field accepts any of these
 CORE_KINDS = ["sensor_frame", "map_summary", "fused_map", "step_done", "comm_graph", "status",
-              "ground_truth", "map_update"]
+              "ground_truth", "map_update", "sensor_frames"]
 
 
 def farr(rng: np.random.Generator, *shape: int, dtype=np.float64) -> np.ndarray:
@@ -45,6 +47,20 @@ def track(rng: np.random.Generator, size: int) -> dict:
     cov = a @ a.transpose(0, 2, 1)
     return {"track_t": np.cumsum(rng.uniform(1e-3, 1.0, size)) + rng.normal(), "track_xy": farr(rng, size, 2),
             "track_cov": 0.5 * (cov + cov.transpose(0, 2, 1))}
+
+
+def burst(rng: np.random.Generator, robot: str, first: int, others: list[str], b: int) -> SensorFrames:
+    """A SensorFrames of ``b`` consecutive frames from step ``first``: 0-3 landmarks and a random
+    subset of ``others`` seen in each frame."""
+    frames = []
+    for i in range(b):
+        k = int(rng.integers(0, 4))
+        seen = [r for r in others if rng.random() < 0.5]
+        frames.append(Frame(robot=robot, step=first + i, t=float(rng.normal()), dt=float(abs(rng.normal())),
+                            control=farr(rng, 2), observed=bool(rng.random() < 0.5), z=farr(rng, k, 2),
+                            ids=rng.integers(0, 99, k), robots_seen=tuple(seen),
+                            z_robots=sightings(rng, seen)["z_robots"].reshape(-1, 2)))
+    return SensorFrames.from_frames(frames)
 
 
 def sightings(rng: np.random.Generator, others: list[str]) -> dict:
@@ -85,6 +101,7 @@ def messages(draw) -> Message:
                             robots=robots, poses=farr(rng, len(robots), 3)),
         lambda: random_update(int(rng.integers(2**32)), n, l, robot, step, seq,
                               delta=draw(st.booleans())).replace(**tracked),
+        lambda: burst(rng, robot, step, others, n),
     ]
     return options[draw(st.integers(0, len(options) - 1))]()
 
@@ -136,6 +153,8 @@ EXAMPLES = [
     GroundTruth(step=3, landmarks=np.ones((2, 2)), ids=np.array([4, 5]), robots=["r1"],
                 poses=np.zeros((1, 3))),
     random_update(5, 4, 3, delta=True),
+    SensorFrames.from_frames([Frame("r1", 4, 0.4, 0.1, np.ones(2), True, np.ones((2, 2)), np.array([1, 2]),
+                                    ("r2",), np.ones((1, 2))), Frame("r1", 5, 0.5, 0.1, np.ones(2))]),
 ]
 
 
@@ -178,6 +197,8 @@ def test_oversized_payloads_and_arrays(msg):
         assert reason(payload, Limits(max_particles=len(msg.weights) - 1)) == "too_large"
     if isinstance(msg, (MapSummary, FusedMapMessage, MapUpdate)) and len(msg.ids):
         assert reason(payload, Limits(max_landmarks=len(msg.ids) - 1)) == "too_large"
+    if isinstance(msg, SensorFrames):
+        assert reason(payload, Limits(max_batch=len(msg.steps) - 1)) == "too_large"
     if isinstance(msg, MapUpdate) and len(msg.ids):  # the (L, N, 2) positions it expands to
         assert reason(payload, Limits(max_array_elems=len(msg.ids) * len(msg.weights) * 2 - 1)) == "too_large"
 
@@ -214,6 +235,9 @@ TRACK_SHAPES = [("track_t", 0), ("track_xy", 0), ("track_xy", 1), ("track_cov", 
                 ("track_cov", 2)]
 SHAPE_CASES = {  # kind -> (field, axis) pairs whose size is tied to other fields
     "sensor_frame": [("z", 0), ("ids", 0), ("control", 0), ("z_robots", 0), ("z_robots", 1)],
+    # sensor_frames: robot_counts (B or none) is tied to steps by value (tests/test_frame_batch.py)
+    "sensor_frames": [("steps", 0), ("t", 0), ("dt", 0), ("control", 0), ("control", 1), ("observed", 0),
+                      ("counts", 0), ("z", 0), ("z", 1), ("ids", 0), ("z_robots", 0), ("z_robots", 1)],
     "map_summary": [("weights", 0), ("ids", 0), ("first_seen", 0), ("positions", 0),
                     ("positions", 1), ("positions", 2), ("covariances", 0), ("covariances", 1),
                     ("pose", 0), ("marginal_ids", 0), ("marginal_mean", 0), ("marginal_mean", 1),

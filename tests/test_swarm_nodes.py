@@ -65,6 +65,25 @@ def test_up_lockstep_equals_simulate(tmp_path):
     assert (out / "logs" / "world.log").exists() and (out / "map_r1.csv").exists()
 
 
+def test_paced_bursts_give_the_local_maps_of_simulate(tmp_path):
+    """A paced world sends each robot's burst as one SensorFrames (the default 0.1 s of world time: 4
+    steps); the filters get the same frames in the same order, so the local maps equal simulate's
+    bit for bit."""
+    out = tmp_path / "up"
+    proc = subprocess.run(CLI + ["up", "--scenario", "paper-square", "--seed", "5", "--pace", "8",
+                                 "--steps", "600", "--out", str(out), "--no-plots", "--no-progress",
+                                 "--fusion", "mp", "--timeout", "60"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = simulate(load_scenario("paper-square", 600), 5, ["mp"])
+    got = np.load(out / "maps.npz")
+    for rid, m in res.final_local.items():
+        assert np.array_equal(got[f"local_{rid}_ids"], m.ids)
+        assert np.array_equal(got[f"local_{rid}_xy"], m.xy)  # bit for bit
+    status = json.loads((out / "status.json").read_text())
+    assert all(s["step"] == 600 and sum(s["rejected"].values()) == 0 for s in status.values()), status
+
+
 def _robot_status(session, swarm: str, robot: str) -> Status | None:
     got = query(session, keys.status(swarm, robot), Status, timeout=1.0)
     return got[0] if got else None

@@ -1,7 +1,7 @@
 """The paced world publishes its frames in bursts of ``--burst`` seconds of world time (a live world
 on loopback, one realtime robot, a second session timing the frames of r1 as they arrive): with
---burst 0.2 the frames come 8 at a time (dt 0.025 s) about 0.2 s apart, every step once and in
-order; with --burst 0 one at a time."""
+--burst 0.2 the frames come 8 at a time (dt 0.025 s) in one ``SensorFrames`` message about 0.2 s
+apart, every step once and in order; with --burst 0 one ``SensorFrame`` at a time."""
 from __future__ import annotations
 
 import threading
@@ -14,6 +14,7 @@ from bench import harness as H
 from bench import harness_zenoh as HZ
 from protocol import keys
 from protocol.codec import decode
+from protocol.framebatch import SensorFrames
 from protocol.messages import SensorFrame
 from protocol.transport import ZenohOptions, open_session
 
@@ -45,16 +46,20 @@ def test_frames_leave_in_bursts_of_world_time(tmp_path, burst_s, size):
         sw.start()
         with open_session(ZenohOptions(connect=(sw.world_ep,), multicast_scouting=False)) as s, \
                 s.declare_subscriber(keys.frames(sw.swarm, "r1"), on_frame):
-            H.poll(lambda: len(arrivals) >= 200, 60, "200 frames of r1", 0.1, sw.check_alive)
+            H.poll(lambda: len(arrivals) >= 200 // size, 60, "200 frames of r1", 0.1, sw.check_alive)
         sw.check_alive()
     finally:
         sw.close()
     with lock:
-        got = [(t, decode(b, SensorFrame).step) for t, b in arrivals]
+        msgs = [(t, decode(b, (SensorFrame, SensorFrames))) for t, b in arrivals]
+    kinds = {type(m) for _, m in msgs}
+    assert kinds == {SensorFrames if size > 1 else SensorFrame}, kinds
+    got = [(t, int(k)) for t, m in msgs for k in (m.steps if size > 1 else [m.step])]
     steps = [k for _, k in got]
     assert steps == list(range(steps[0], steps[0] + len(steps)))  # every step once, in order
     groups = bursts(got)[1:-1]  # the first and last may be cut by the subscription
     assert np.median([len(g) for g in groups]) == size, [len(g) for g in groups]
     if size > 1:
+        assert np.median([len(m.steps) for _, m in msgs]) == size  # a burst is one message
         starts = [t for t, k in got if any(k == g[0] for g in groups)]
         assert 0.15 < float(np.median(np.diff(starts))) < 0.25  # one burst per 0.2 s of (real)time

@@ -32,7 +32,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="--resume: seconds to wait for every live robot's status")
     p.add_argument("--burst", type=float, default=WorldConfig.burst_s,
                    help="paced runs: publish the frames of this many seconds of world time at once (robots "
-                        "wake a few times a second instead of every step; a frame leaves at most this late); "
+                        "wake a few times a second instead of every step, and get each burst as one message; a frame "
+                        "leaves at most this late); "
                         "0: every step on its own")
     add_zenoh_args(p)
     p.set_defaults(run=run)

@@ -98,7 +98,8 @@ class WorldConfig:
     ``resume``, for the live robots' statuses. source : a stepping source instead of
     ``sim.world.World`` (``sim.dataset_world.DatasetWorld``), or None. burst_s : paced runs
     publish the frames of burst_s [s] of world time together, each burst when its last step is
-    due (a frame at most burst_s late; 0: every step on its own): a robot then wakes ~10 times a
+    due (a frame at most burst_s late), each robot's as one ``SensorFrames`` message (0: every
+    step on its own, one ``SensorFrame`` each; ``swarm.node.burst``): a robot then wakes ~10 times a
     second instead of 40, and a frame costs it less (bench/scale.py: swarm-8 at realtime 0.55 ->
     0.44 cores, the world 0.12 -> 0.08).
     """

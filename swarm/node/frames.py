@@ -16,6 +16,7 @@ import traceback
 from typing import Callable
 
 from protocol.errors import ProtocolError
+from protocol.framebatch import SensorFrames
 from protocol.guard import Admission
 from protocol.messages import SensorFrame
 from sim.dataset_world import filter_frame
@@ -99,21 +100,24 @@ class FilterLoop:
             self.take(key, payload)
 
     def take(self, key: str, payload: bytes) -> bool:
-        """Admit one frame payload and apply every frame now in order; True if any was applied."""
+        """Admit one frame payload (a SensorFrame, or a paced world's SensorFrames burst) and apply
+        every frame now in order; True if any was applied."""
         self.counters.inbound(len(payload))
         try:
-            msg = self.admission.admit(key, payload, SensorFrame, time.monotonic())
+            msg = self.admission.admit(key, payload, (SensorFrame, SensorFrames), time.monotonic())
         except ProtocolError as exc:
             self.counters.reject(key, exc)
             return False
-        if msg.robot != self.cfg.robot or msg.step > self.cfg.steps:
+        if msg.robot != self.cfg.robot:
             return False
-        if not self.sequencer.push(msg.step, msg):
-            self.old_frames += 1  # a step applied or buffered already: a replay or an archive duplicate
-            return False
+        for frame in msg.frames() if isinstance(msg, SensorFrames) else (msg.to_frame(),):
+            if frame.step > self.cfg.steps:
+                break
+            if not self.sequencer.push(frame.step, frame):
+                self.old_frames += 1  # a step applied or buffered already: a replay or an archive duplicate
         ready = self.sequencer.pop_ready()
-        for m in ready:
-            self.apply(m.to_frame())
+        for frame in ready:
+            self.apply(frame)
         return bool(ready)
 
     def fetch(self, lo: int, hi: int) -> None:

@@ -87,7 +87,8 @@ class RecordingWriter:
         """Record ``payload`` (exact bytes) received on ``key``; publisher default: robot or world."""
         info = classify(key)
         pub = publisher or info.robot or "world"
-        model = payload_kind(payload) if info.kind is Kind.MAP else None  # MapSummary or MapUpdate
+        # MapSummary or MapUpdate; SensorFrame or a paced world's SensorFrames burst
+        model = payload_kind(payload) if info.kind in (Kind.MAP, Kind.FRAMES) else None
         self._add(self._raw_channel(key, origin, pub, model), payload, log_ns, pub_ns)
 
     def liveliness(self, key: str, alive: bool, log_ns: int) -> None:

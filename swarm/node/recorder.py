@@ -212,8 +212,10 @@ class RunRecorder(EndOfRun):
             return None
 
     def _frame(self, msg) -> None:
-        self.first_frame.setdefault(msg.robot, msg.step)
-        self.last_frame[msg.robot] = max(msg.step, self.last_frame.get(msg.robot, 0))
+        """Note a robot's frames (a SensorFrame or a SensorFrames burst): its first and last step."""
+        first, last = (int(msg.steps[0]), int(msg.steps[-1])) if msg.kind == "sensor_frames" else (msg.step, msg.step)
+        self.first_frame.setdefault(msg.robot, first)
+        self.last_frame[msg.robot] = max(last, self.last_frame.get(msg.robot, 0))
         if self.steps is not None and all(k >= self.steps for k in self.last_frame.values()):
             self.finishing = True
 

@@ -2,11 +2,11 @@
 
 Frames go out on a reliable, blocking publisher per robot (never dropped, in order) and
 are kept in memory for the frame-archive queryable. Pace (``WorldConfig.pace``): ``factor``
-times realtime (in bursts of ``burst_s`` of world time), or lockstep (step k+1 only after every
-live robot's StepDone(k)). Zenoh callbacks only enqueue typed events (``swarm.node.events``); the
-main loop steps, and two service threads answer queries (``swarm.node.world_queries``): one for
-status and truth, one for the archive and the truth log, so the world answers its status within a
-second whatever the archive does.
+times realtime (in bursts of ``burst_s`` of world time, each robot's burst as one ``SensorFrames``;
+``swarm.node.burst``), or lockstep (step k+1 only after every live robot's StepDone(k)). Zenoh
+callbacks only enqueue typed events (``swarm.node.events``); the main loop steps, and two service
+threads answer queries (``swarm.node.world_queries``): one for status and truth, one for the
+archive and the truth log, so the world answers its status within a second whatever the archive does.
 Log lines go through ``swarm.node.log`` (whole lines; rejected messages rate-limited).
 
 A robot whose liveliness token goes (killed, or frozen past the lease) is no longer
@@ -34,9 +34,10 @@ from protocol import keys
 from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
-from protocol.messages import CommGraph, SensorFrame, Status, StepDone
+from protocol.messages import CommGraph, Status, StepDone
 from protocol.results import truth_log
 from sim.world import World, in_range
+from swarm.node.burst import Burst, FrameArchive, frame_payload
 from swarm.node.collect import query
 from swarm.node.config import WorldConfig
 from swarm.node.events import PeerToken, StepDoneIn, WorldEvent, WorldQuery, WorldQueryIn
@@ -53,7 +54,7 @@ class WorldNode(WorldQueries):
         sc = cfg.scenario
         self.session, self.cfg, self.world = session, cfg, cfg.source or World(sc, cfg.seed)
         self.ids = sc.robot_ids()
-        self.archive: dict[str, list[bytes]] = {r: [] for r in self.ids}
+        self.archive: dict[str, FrameArchive] = {r: FrameArchive() for r in self.ids}
         self.traj = np.zeros((len(self.ids), sc.steps + 1, 3))
         self.traj[:, 0] = [self.world.poses[r] for r in self.ids]
         self.alive: set[str] = set()
@@ -164,21 +165,21 @@ class WorldNode(WorldQueries):
         self.resumed_from = self.world.step
         self._log(f"resumed: re-simulated {self.world.step} steps (robots at {robot_steps})")
 
-    def _advance(self, out: list | None) -> int:
-        """One world step: truth and frames into the archive; its CommGraph and frames appended to
-        ``out`` as (publisher, payload) to send (None: archive only). Returns the step. A dataset
-        source gives each robot a list of frames per step (possibly empty)."""
+    def _advance(self, out: Burst | None) -> int:
+        """One world step: truth and frames into the archive; its CommGraph and frames into the burst
+        ``out`` (None: archive only). Returns the step. A dataset source gives each robot a list of
+        frames per step (possibly empty)."""
         frames = self.world.advance()
         k = self.world.step
         self.traj[:, k] = [self.world.poses[r] for r in self.ids]
         if out is not None and self.cfg.scenario.comm_range is not None:
-            out.append((self.graph_pub, encode(self._graph(k))))
+            out.add_graph(self.graph_pub, encode(self._graph(k)))
         for r in self.ids:
             for frame in frames[r] if isinstance(frames[r], list) else [frames[r]]:
-                payload = encode(SensorFrame.from_frame(frame))
-                self.archive[r].append(payload)
-                if out is not None:
-                    out.append((self.pubs[r], payload))
+                if out is None:
+                    self.archive[r].append(frame_payload(frame))
+                else:
+                    out.add_frame(r, frame)
         return k
 
     def _behind(self) -> list[str]:
@@ -194,26 +195,25 @@ class WorldNode(WorldQueries):
         p, steps = self.cfg.scenario.params, self.cfg.scenario.steps
         k0 = self.world.step
         self.t_start = time.monotonic()
-        factor, out = self.cfg.pace.factor, []
+        factor = self.cfg.pace.factor
         t0 = self.t_start - (k0 * p.dt / factor if factor else 0.0)
         burst = max(1, round(self.cfg.burst_s / p.dt)) if factor else 1  # steps per burst (world time)
+        out = Burst(self.pubs, self.archive, batch=burst > 1)  # a burst's frames: one message per robot
         while not self.world.done() and not self.stop.is_set():
             k = self._advance(out)
             if factor is None:
-                self._put(out)
+                out.send(self._put)
                 if not self._wait(lambda: not self._behind(), self.cfg.step_timeout_s):
                     self._log(f"step {k}: no StepDone from {self._behind()} "
                               f"after {self.cfg.step_timeout_s:g} s, going on")
             elif (k - k0) % burst == 0 or self.world.done():  # step k is due at the end of step k - 1
                 self._wait(lambda: False, t0 + (k - 1) * p.dt / factor - time.monotonic())
-                self._put(out)  # the burst's first frames (burst - 1) steps late
+                out.send(self._put)  # the burst's first frames (burst - 1) steps late
         self._log(f"published {self.world.step} of {steps} steps in {time.monotonic() - t0:.2f} s")
 
-    def _put(self, out: list) -> None:
-        """Send the collected (publisher, payload) pairs in order, and forget them."""
-        for pub, payload in out:
-            pub.put(payload)
-        out.clear()
+    @staticmethod
+    def _put(pub, payload: bytes) -> None:
+        pub.put(payload)
 
     def _wait(self, cond, timeout: float) -> bool:
         """Process events until ``cond()`` or ``timeout`` [s] (or stop); returns cond()."""
