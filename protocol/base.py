@@ -69,15 +69,25 @@ class ArraySpec:
     dims: tuple[str | int, ...]
     nullable: bool = False
 
+    @functools.cached_property
+    def _np_dtype(self) -> np.dtype:
+        return np.dtype(self.dtype)
+
+    @functools.cached_property
+    def _fixed(self) -> tuple[tuple[int, int], ...]:
+        """(axis, size) of the fixed-size axes."""
+        return tuple((axis, want) for axis, want in enumerate(self.dims) if isinstance(want, int))
+
     def check(self, a: np.ndarray) -> np.ndarray:
-        """Validate dtype/ndim/fixed dims/finiteness of ``a``; return a read-only copy."""
-        if a.dtype != np.dtype(self.dtype):
+        """Validate dtype/ndim/fixed dims/finiteness of ``a``; return it read-only (copied unless
+        already read-only and owned, ``_readonly``)."""
+        if a.dtype != self._np_dtype:
             fail(SHAPE, f"dtype {a.dtype} != {self.dtype}")
         if a.ndim != len(self.dims):
             fail(SHAPE, f"ndim {a.ndim} != {len(self.dims)}")
-        for axis, (want, got) in enumerate(zip(self.dims, a.shape)):
-            if isinstance(want, int) and want != got:
-                fail(SHAPE, f"axis {axis} has size {got}, expected {want}")
+        for axis, want in self._fixed:
+            if a.shape[axis] != want:
+                fail(SHAPE, f"axis {axis} has size {a.shape[axis]}, expected {want}")
         if a.dtype.kind == "f" and not np.isfinite(a).all():
             fail(NON_FINITE, "array contains NaN or inf")
         return _readonly(a)

@@ -14,6 +14,7 @@ built) -> model validation. Decoded arrays are read-only and never alias the inp
 """
 from __future__ import annotations
 
+import functools
 import math
 import sys
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {**CORE_TYPES, "map_update": MapUpdate
                                            "sensor_frames": SensorFrames}
 
 ALLOWED_DTYPES = ("float32", "float64", "int16", "int32", "int64", "bool", "uint8", "uint16")
+_WIRE = {name: np.dtype(name).newbyteorder("<") for name in ALLOWED_DTYPES}  # little-endian on the wire
 _ENVELOPE = frozenset(("dtype", "shape", "data"))
 _MAX_NDIM = 8
 _DIM_LIMIT = {"N": "max_particles", "L": "max_landmarks", "K": "max_landmarks",
@@ -171,21 +173,22 @@ def _message_class(top: dict, expected: Expected) -> type[Message]:
 
 
 def _array(name: str, env: dict, spec: ArraySpec, limits: Limits) -> np.ndarray:
-    """Build a read-only array from an envelope after checking header and limits."""
-    if set(env) != _ENVELOPE:
+    """Build a read-only array from an envelope after checking header and limits (a view of the
+    payload's bytes: nothing is copied)."""
+    if env.keys() != _ENVELOPE:
         raise ProtocolError(SCHEMA, f"{name}: array map needs keys dtype, shape, data")
     dtype, shape, data = env["dtype"], env["shape"], env["data"]
     if not isinstance(dtype, str) or not isinstance(data, bytes) or not _int_list(shape):
         raise ProtocolError(SCHEMA, f"{name}: bad array header types")
-    if dtype not in ALLOWED_DTYPES:
+    wire = _WIRE.get(dtype)
+    if wire is None:
         raise ProtocolError(SHAPE, f"{name}: dtype {dtype!r:.20} not allowed")
     if len(shape) > _MAX_NDIM or any(d < 0 for d in shape):
         raise ProtocolError(SHAPE, f"{name}: bad shape")
     _check_limits(name, shape, spec, limits)
-    wire = np.dtype(dtype).newbyteorder("<")
     if len(data) != math.prod(shape) * wire.itemsize:
         raise ProtocolError(SHAPE, f"{name}: {len(data)} data bytes do not fit shape {shape}")
-    arr = np.frombuffer(data, dtype=wire).reshape(shape)
+    arr = np.ndarray(shape, dtype=wire, buffer=data)  # its base is the (immutable) bytes
     return arr if sys.byteorder == "little" else arr.astype(np.dtype(dtype))
 
 
@@ -196,12 +199,19 @@ def _int_list(shape: Any) -> bool:
 def _check_limits(name: str, shape: list[int], spec: ArraySpec, limits: Limits) -> None:
     """Reject arrays over ``limits`` from the header alone (nothing allocated yet)."""
     cap = limits.max_array_elems
-    if any(d > cap for d in shape) or math.prod(shape) > cap:
+    if max(shape, default=0) > cap or math.prod(shape) > cap:
         raise ProtocolError(TOO_LARGE, f"{name}: shape {shape} over {cap} elements")
-    for sym, size in zip(spec.dims, shape):
-        limit = getattr(limits, _DIM_LIMIT.get(sym, ""), None) if isinstance(sym, str) else None
-        if limit is not None and size > limit:
-            raise ProtocolError(TOO_LARGE, f"{name}: {sym}={size} over limit {limit}")
+    for axis, sym, attr in _limited_axes(spec):
+        limit = getattr(limits, attr)
+        if axis < len(shape) and shape[axis] > limit:
+            raise ProtocolError(TOO_LARGE, f"{name}: {sym}={shape[axis]} over limit {limit}")
+
+
+@functools.cache
+def _limited_axes(spec: ArraySpec) -> tuple[tuple[int, str, str], ...]:
+    """(axis, dim symbol, ``Limits`` field) of the axes of ``spec`` that a limit caps."""
+    return tuple((axis, sym, _DIM_LIMIT[sym]) for axis, sym in enumerate(spec.dims)
+                 if isinstance(sym, str) and sym in _DIM_LIMIT)
 
 
 def _check_expansion(cls: type[Message], fields: dict, limits: Limits) -> None:
