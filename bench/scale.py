@@ -94,7 +94,7 @@ def bench_fusion(robots=(2, 4, 8, 16, 32), landmarks=(35, 200, 2000), rules=("mp
         maps = {n: synthetic_maps(rng, c, n, 100) for n in landmarks}
         for name in rules:
             cells = [time_rule(RULES[name], maps[n], FusionParams(), 3 if c * n > 5000 else 15) for n in landmarks]
-            print(f"{name:5} {c:>6}" + "".join(f"{f'{w:.1f} ({cpu:.1f})':>20}" for w, cpu in cells), flush=True)
+            print(f"{name:5} {c:>6}" + "".join(f"{f'{w:.1f} ({cpu:.1f})':>20}" for w, cpu, *_ in cells), flush=True)
 
 
 def bench_wire() -> None:

@@ -42,6 +42,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {**CORE_TYPES, "map_update": MapUpdate
 
 ALLOWED_DTYPES = ("float32", "float64", "int16", "int32", "int64", "bool", "uint8", "uint16")
 _WIRE = {name: np.dtype(name).newbyteorder("<") for name in ALLOWED_DTYPES}  # little-endian on the wire
+_NAME = {np.dtype(name): name for name in ALLOWED_DTYPES}  # native dtype -> its name
 _ENVELOPE = frozenset(("dtype", "shape", "data"))
 _MAX_NDIM = 8
 _DIM_LIMIT = {"N": "max_particles", "L": "max_landmarks", "K": "max_landmarks",
@@ -95,11 +96,12 @@ def encode(msg: Message, limits: Limits | None = None) -> bytes:
 
 
 def _pack(value: Any) -> Any:
+    """A numpy array as its envelope {dtype name, shape, little-endian bytes}; anything else as is."""
     if not isinstance(value, np.ndarray):
         return value
-    le = value.dtype.newbyteorder("<")
-    return {"dtype": value.dtype.name, "shape": list(value.shape),
-            "data": np.ascontiguousarray(value, dtype=le).tobytes()}
+    name = _NAME.get(value.dtype) or value.dtype.name  # numpy's dtype.name is slow (a Python property)
+    return {"dtype": name, "shape": list(value.shape),
+            "data": np.ascontiguousarray(value, dtype=value.dtype.newbyteorder("<")).tobytes()}
 
 
 def decode(data: bytes, expected: type[M] | tuple[type[Message], ...] | None = None,
