@@ -152,10 +152,12 @@ def cpu_seconds(pids: list[int]) -> float:
     return total / tick
 
 
-def catch_up(c, sw, ids: list[str], within_s: float = 0.1, deadline_s: float = 300.0) -> float | None:
+def catch_up(c, sw, ids: list[str], within_s: float = 0.1, deadline_s: float = 60.0) -> float | None:
     """Seconds until every robot is within ``within_s`` of the world's step, after the first frame
-    (robots load their compiled kernels then and catch up from behind); None past the deadline.
-    The window is measured after it: the target is the steady state, the start-up is its own figure."""
+    (robots load their compiled kernels then and catch up from behind); None past the deadline
+    (a swarm that never catches up: the window is measured all the same, well before the world's
+    last step, which is 120 s after the window's length). The window is measured after it: the
+    target is the steady state, the start-up is its own figure."""
     t0 = time.monotonic()
     while time.monotonic() < t0 + deadline_s:
         sw.check_alive()
