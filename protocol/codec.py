@@ -10,7 +10,8 @@ it decodes to) has that size checked against ``Limits.max_array_elems`` from the
 payload size (before unpacking) -> msgpack with bounded lengths and no ext types
 ("malformed") -> top-level map -> version ``v`` ("version") -> ``kind`` ("schema") ->
 array headers: dtype/shape/limits ("schema"/"shape"/"too_large", before any array is
-built) -> model validation. Decoded arrays are read-only and never alias the input.
+built) -> model validation. Decoded arrays are read-only and never alias the input: each is a
+view of the immutable ``bytes`` msgpack made for its field.
 """
 from __future__ import annotations
 
