@@ -18,7 +18,7 @@ from pydantic import Field
 
 from protocol import keys
 from protocol.base import Message
-from protocol.messages import Name
+from protocol.fields import Name
 
 Uint = Annotated[int, Field(ge=0, le=2**63 - 1)]
 NonNeg = Annotated[float, Field(ge=0.0)]

@@ -17,7 +17,7 @@ from pydantic import Field
 
 from protocol.base import Message, fail
 from protocol.errors import SCHEMA
-from protocol.messages import Name, _arr, _no_rows, _rows
+from protocol.fields import Name, array_field, as_rows, no_rows
 from swarm.core.frames import Frame
 
 
@@ -45,17 +45,17 @@ class SensorFrames(Message):
 
     kind: Literal["sensor_frames"] = "sensor_frames"
     robot: Name
-    steps: _arr("int64", "B")
-    t: _arr("float64", "B")
-    dt: _arr("float64", "B")
-    control: _arr("float64", "B", 2)
-    observed: _arr("bool", "B")
-    counts: _arr("int64", "B")
-    z: _arr("float64", "Z", 2)
-    ids: _arr("int64", "Z")
-    robot_counts: _arr("int64", "BR") = Field(default_factory=_no_counts)
+    steps: array_field("int64", "B")
+    t: array_field("float64", "B")
+    dt: array_field("float64", "B")
+    control: array_field("float64", "B", 2)
+    observed: array_field("bool", "B")
+    counts: array_field("int64", "B")
+    z: array_field("float64", "Z", 2)
+    ids: array_field("int64", "Z")
+    robot_counts: array_field("int64", "BR") = Field(default_factory=_no_counts)
     robots_seen: list[Name] = Field(default_factory=list)
-    z_robots: _arr("float64", "JB", 2) = Field(default_factory=_no_rows)
+    z_robots: array_field("float64", "JB", 2) = Field(default_factory=no_rows)
 
     def _bound(self) -> dict[str, int]:
         return {"JB": len(self.robots_seen)}
@@ -104,7 +104,7 @@ class SensorFrames(Message):
                       control=self.control[i].copy(), observed=bool(self.observed[i]),
                       z=zs[i].copy(), ids=idss[i].copy(),
                       robots_seen=tuple(self.robots_seen[starts[i]:rcuts[i]]),
-                      z_robots=_rows(self.z_robots[starts[i]:rcuts[i]]).copy())
+                      z_robots=as_rows(self.z_robots[starts[i]:rcuts[i]]).copy())
                 for i in range(len(self.steps))]
 
     @classmethod
@@ -115,8 +115,8 @@ class SensorFrames(Message):
         robot = frames[0].robot
         if any(f.robot != robot for f in frames):
             raise ValueError("a frame batch holds one robot's frames")
-        zs = [_rows(f.z) for f in frames]
-        zr = [_rows(f.z_robots) for f in frames]
+        zs = [as_rows(f.z) for f in frames]
+        zr = [as_rows(f.z_robots) for f in frames]
         seen = [str(r) for f in frames for r in f.robots_seen]
         return cls(robot=robot, steps=np.array([f.step for f in frames], dtype=np.int64),
                    t=np.array([f.t for f in frames], dtype=np.float64),

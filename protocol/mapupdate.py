@@ -18,7 +18,8 @@ import numpy as np
 from protocol.base import ArraySpec, Message, check_marginal, check_track, fail
 from protocol.compact import MAX_EXP, RAW, Compact, distinct_positions, expand
 from protocol.errors import BAD_WEIGHTS, NON_FINITE, SCHEMA, SHAPE
-from protocol.messages import WEIGHT_SUM_TOL, MapFrame, Name, Uint
+from protocol.fields import WEIGHT_SUM_TOL, Name, Uint
+from protocol.messages import MapFrame
 
 __all__ = ["MapUpdate"]
 

@@ -9,23 +9,22 @@ fields (symbolic dims such as ``N``/``L``), then stored as read-only C arrays.
 """
 from __future__ import annotations
 
-import operator
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, StringConstraints, field_validator
 
+from protocol.base import PROTOCOL_VERSION, Message, check_marginal, check_track, fail
 from protocol.errors import BAD_WEIGHTS, SCHEMA
-from protocol.base import PROTOCOL_VERSION, ArraySpec, Message, check_marginal, check_track, fail
-from swarm.core.frames import Frame
+from protocol.fields import (WEIGHT_SUM_TOL, ExtraKey, ExtraVal, Name, NonNeg, Pair, Uint, array_field,
+                             require_unique)
+from protocol.frames import SensorFrame
 
 __all__ = [
     "PROTOCOL_VERSION", "Message", "SensorFrame", "MapSummary", "FusedMapMessage", "StepDone",
     "CommGraph", "Status", "GroundTruth", "MESSAGE_TYPES",
 ]
 
-NAME_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
-Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
 #: a map's frame: "shared" the swarm's common start frame (known starts), "local" the robot's own
 #: start frame (``--unknown-starts``: its filter started at the origin; docs/alignment.md)
 MapFrame = Literal["shared", "local"]
@@ -34,85 +33,6 @@ MapFrame = Literal["shared", "local"]
 def map_frame(known_starts: bool) -> MapFrame:
     """The ``MapFrame`` of a robot's maps: "shared" with known starts, else "local"."""
     return "shared" if known_starts else "local"
-Uint = Annotated[int, Field(ge=0, le=2**63 - 1)]
-NonNeg = Annotated[float, Field(ge=0.0)]
-Pair = Annotated[list[Name], Field(min_length=2, max_length=2)]
-ExtraKey = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
-Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
-ExtraVal = float | Int64 | Annotated[str, Field(max_length=256)] | bool | None
-WEIGHT_SUM_TOL = 1e-6
-
-
-def _arr(dtype: str, *dims: str | int, nullable: bool = False):
-    return Annotated[np.ndarray, ArraySpec(dtype, dims, nullable)]
-
-
-def _rows(a) -> np.ndarray:
-    """``a`` as (K, 2) float64 (an empty array of any shape: (0, 2))."""
-    a = np.asarray(a, dtype=np.float64)
-    return a.reshape(0, 2) if a.size == 0 else a
-
-
-def _no_rows() -> np.ndarray:
-    """A read-only empty (0, 2) float64 array (the default of an optional (J, 2) field)."""
-    a = np.zeros((0, 2))
-    a.flags.writeable = False
-    return a
-
-
-def _unique(items: list[str], what: str) -> None:
-    if len(set(items)) != len(items):
-        fail(SCHEMA, f"{what} must be unique")
-
-
-class SensorFrame(Message):
-    """One robot's sensor data for one step (wire twin of ``swarm.core.frames.Frame``).
-
-    control (2,) float64; z (K, 2) float64 range [m], bearing [rad]; ids (K,) int64 >= 0.
-    t, dt in [s]; step >= 0. Robot sightings: robots_seen the J other robots measured at this
-    step (unique, not ``robot``), z_robots (J, 2) float64 range [m] >= 0, bearing [rad] of each;
-    both empty by default (and when an older sender leaves them out).
-    """
-
-    kind: Literal["sensor_frame"] = "sensor_frame"
-    robot: Name
-    step: Uint
-    t: float
-    dt: NonNeg
-    control: _arr("float64", 2)
-    observed: bool
-    z: _arr("float64", "K", 2)
-    ids: _arr("int64", "K")
-    robots_seen: list[Name] = Field(default_factory=list)
-    z_robots: _arr("float64", "J", 2) = Field(default_factory=_no_rows)
-
-    def _bound(self) -> dict[str, int]:
-        return {"J": len(self.robots_seen)}
-
-    def _check(self) -> None:
-        if (self.ids < 0).any():
-            fail(SCHEMA, "landmark ids must be >= 0")
-        _unique(self.robots_seen, "robots_seen")
-        if self.robot in self.robots_seen:
-            fail(SCHEMA, "a robot does not see itself")
-        if (self.z_robots[:, 0] < 0).any():
-            fail(SCHEMA, "robot ranges must be >= 0")
-
-    def to_frame(self) -> Frame:
-        """Return the equivalent ``swarm.core.frames.Frame`` (writable float64/int64 copies, bit-exact)."""
-        return Frame(robot=self.robot, step=self.step, t=self.t, dt=self.dt,
-                     control=self.control.copy(), observed=self.observed,
-                     z=self.z.copy(), ids=self.ids.copy(),
-                     robots_seen=tuple(self.robots_seen), z_robots=self.z_robots.copy())
-
-    @classmethod
-    def from_frame(cls, frame: Frame) -> SensorFrame:
-        """Build from a ``swarm.core.frames.Frame``; arrays cast to float64/int64 (exact if already)."""
-        return cls(robot=frame.robot, step=operator.index(frame.step), t=float(frame.t),
-                   dt=float(frame.dt), control=np.asarray(frame.control, dtype=np.float64),
-                   observed=bool(frame.observed), z=_rows(frame.z),
-                   ids=np.asarray(frame.ids, dtype=np.int64).reshape(-1),
-                   robots_seen=[str(r) for r in frame.robots_seen], z_robots=_rows(frame.z_robots))
 
 
 class MapSummary(Message):
@@ -135,19 +55,19 @@ class MapSummary(Message):
     step: Uint
     seq: Uint
     t: float
-    pose: _arr("float64", 3)
-    weights: _arr("float64", "N")
-    ids: _arr("int64", "L")
-    first_seen: _arr("int64", "L")
-    positions: _arr("float32", "L", "N", 2)
-    covariances: _arr("float32", "L", 2, 2)
+    pose: array_field("float64", 3)
+    weights: array_field("float64", "N")
+    ids: array_field("int64", "L")
+    first_seen: array_field("int64", "L")
+    positions: array_field("float32", "L", "N", 2)
+    covariances: array_field("float32", "L", 2, 2)
     frame: MapFrame = "shared"
-    marginal_ids: _arr("int64", "M", nullable=True) = None
-    marginal_mean: _arr("float64", "M", 2, nullable=True) = None
-    marginal_info: _arr("float64", "K", "K", nullable=True) = None
-    track_t: _arr("float64", "TF", nullable=True) = None
-    track_xy: _arr("float64", "TF", 2, nullable=True) = None
-    track_cov: _arr("float64", "TF", 2, 2, nullable=True) = None
+    marginal_ids: array_field("int64", "M", nullable=True) = None
+    marginal_mean: array_field("float64", "M", 2, nullable=True) = None
+    marginal_info: array_field("float64", "K", "K", nullable=True) = None
+    track_t: array_field("float64", "TF", nullable=True) = None
+    track_xy: array_field("float64", "TF", 2, nullable=True) = None
+    track_cov: array_field("float64", "TF", 2, 2, nullable=True) = None
 
     def _check(self) -> None:
         check_marginal(self)
@@ -173,17 +93,17 @@ class FusedMapMessage(Message):
     step: Uint
     seq: Uint
     method: Name
-    ids: _arr("int64", "L")
-    positions: _arr("float64", "L", 2)
+    ids: array_field("int64", "L")
+    positions: array_field("float64", "L", 2)
     robots: list[Name]
-    weights: _arr("float64", "L", "C")
+    weights: array_field("float64", "L", "C")
     round_ms: NonNeg
 
     def _bound(self) -> dict[str, int]:
         return {"C": len(self.robots)}
 
     def _check(self) -> None:
-        _unique(self.robots, "robots")
+        require_unique(self.robots, "robots")
         if (self.ids < 0).any() or len(np.unique(self.ids)) != len(self.ids):
             fail(SCHEMA, "ids must be unique and >= 0")
         if (self.weights < 0).any():
@@ -247,16 +167,16 @@ class GroundTruth(Message):
 
     kind: Literal["ground_truth"] = "ground_truth"
     step: Uint
-    landmarks: _arr("float64", "M", 2)
-    ids: _arr("int64", "M", nullable=True) = None
+    landmarks: array_field("float64", "M", 2)
+    ids: array_field("int64", "M", nullable=True) = None
     robots: list[Name]
-    poses: _arr("float64", "R", 3)
+    poses: array_field("float64", "R", 3)
 
     def _bound(self) -> dict[str, int]:
         return {"R": len(self.robots)}
 
     def _check(self) -> None:
-        _unique(self.robots, "robots")
+        require_unique(self.robots, "robots")
 
     def landmark_ids(self) -> np.ndarray:
         """(M,) int64 landmark ids (``ids`` or 0..M-1)."""

@@ -18,7 +18,7 @@ from pydantic import Field, StringConstraints
 from protocol import keys
 from protocol.base import ArraySpec, Message, fail
 from protocol.errors import SCHEMA
-from protocol.messages import Name
+from protocol.fields import Name
 
 Uint = Annotated[int, Field(ge=0, le=2**63 - 1)]
 EventKey = Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,16}$")]

@@ -10,6 +10,7 @@ import pytest
 from protocol import codec
 from protocol.codec import Limits, decode, encode
 from protocol.errors import REASONS, ProtocolError
+from protocol.framebatch import SensorFrames
 from protocol.mapupdate import MapUpdate
 from protocol.messages import (MESSAGE_TYPES, CommGraph, FusedMapMessage, GroundTruth, MapSummary,
                                SensorFrame, Status, StepDone)
@@ -54,6 +55,9 @@ def samples() -> list:
         GroundTruth(step=4, landmarks=np.zeros((2, 2)), ids=np.array([7, 9]), robots=[],
                     poses=np.zeros((0, 3))),
         random_update(1, 7, 5), random_update(2, 3, 0), random_update(3, 9, 4, seq=5, delta=True),
+        SensorFrames.from_frames([Frame("r1", 5, 0.5, 0.025, np.array([1.0, 0.1]), True, rng.normal(size=(2, 2)),
+                                        np.array([4, 8]), ("r2",), np.array([[3.0, -0.5]])),
+                                  Frame("r1", 6, 0.525, 0.025, np.array([1.0, 0.0]))]),
     ]
 
 
@@ -76,9 +80,10 @@ def test_round_trip_bit_exact(msg):
 
 
 def test_every_kind_has_a_sample():
-    core = {k for k, cls in MESSAGE_TYPES.items() if cls.__module__ == "protocol.messages"}
-    assert {m.kind for m in SAMPLES} == core | {"map_update"} and len(core) == 7
+    core = set(MESSAGE_TYPES)  # protocol.messages (SensorFrame's class lives in protocol.frames)
+    assert {m.kind for m in SAMPLES} == core | {"map_update", "sensor_frames"} and len(core) == 7
     assert codec.MESSAGE_TYPES["map_update"] is MapUpdate and "map_update" not in MESSAGE_TYPES
+    assert codec.MESSAGE_TYPES["sensor_frames"] is SensorFrames and "sensor_frames" not in MESSAGE_TYPES
 
 
 def test_frame_round_trip_exact():
