@@ -173,15 +173,23 @@ class Message(BaseModel):
         return None
 
 
+def _all_or_none(parts: tuple, together: str) -> bool:
+    """True if every optional field of ``parts`` is there, False if none is; else a SCHEMA error
+    saying ``together``."""
+    if all(a is None for a in parts):
+        return False
+    if any(a is None for a in parts):
+        fail(SCHEMA, together)
+    return True
+
+
 def check_marginal(msg) -> None:
     """The ddf marginal of a MapSummary / MapUpdate: none of marginal_ids (M,), marginal_mean (M, 2)
     [m] and marginal_info (K, K) [1/m^2], or all three with K = 2M, ids sorted unique >= 0 and the
     information symmetric with a positive diagonal."""
-    parts = (msg.marginal_ids, msg.marginal_mean, msg.marginal_info)
-    if all(a is None for a in parts):
+    if not _all_or_none((msg.marginal_ids, msg.marginal_mean, msg.marginal_info),
+                        "marginal_ids, marginal_mean and marginal_info come together"):
         return
-    if any(a is None for a in parts):
-        fail(SCHEMA, "marginal_ids, marginal_mean and marginal_info come together")
     ids, info = msg.marginal_ids, msg.marginal_info
     if info.shape != (2 * len(ids), 2 * len(ids)):
         fail(SCHEMA, f"marginal_info is {info.shape}, not 2M x 2M for M={len(ids)}")
@@ -199,11 +207,8 @@ def check_track(msg) -> None:
     (TF, 2) [m] and track_cov (TF, 2, 2) [m^2], or all three (equal TF: their shared dim symbol, a
     "shape" error), t finite (``ArraySpec``) and strictly increasing, each covariance symmetric
     (within ``TRACK_SYM_TOL`` times its trace) with a non-negative diagonal."""
-    parts = (msg.track_t, msg.track_xy, msg.track_cov)
-    if all(a is None for a in parts):
+    if not _all_or_none((msg.track_t, msg.track_xy, msg.track_cov), "track_t, track_xy and track_cov come together"):
         return
-    if any(a is None for a in parts):
-        fail(SCHEMA, "track_t, track_xy and track_cov come together")
     t, cov = msg.track_t, msg.track_cov
     if (np.diff(t) <= 0).any():
         fail(SCHEMA, "track_t must be strictly increasing")

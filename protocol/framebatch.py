@@ -21,14 +21,9 @@ from protocol.fields import Name, array_field, as_rows, no_rows
 from swarm.core.frames import Frame
 
 
-def _read_only(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
-
-
 def _no_counts() -> np.ndarray:
-    """Default of ``robot_counts`` when no robot was seen: filled in by ``_bound`` (B zeros)."""
-    return _read_only(np.zeros(0, dtype=np.int64))
+    """Default of ``robot_counts``: empty, no robot seen in any frame of the batch."""
+    return np.zeros(0, dtype=np.int64)
 
 
 class SensorFrames(Message):

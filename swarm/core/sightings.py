@@ -30,7 +30,7 @@ import numpy as np
 from swarm.core.frames import Frame
 from swarm.core.fusion.types import Track
 from swarm.core.geometry import wrap_angle
-from swarm.core.particles import ParticleSet, stratified_indices
+from swarm.core.particles import ParticleSet, neff, stratified_indices
 
 OUTCOMES = ("held", "applied", "excluded", "untracked", "gated", "expired")
 
@@ -178,9 +178,8 @@ class Sightings:
         logw = ps.logw + ll
         logw = logw - (logw.max() + np.log(np.sum(np.exp(logw - logw.max()))))  # normalised log-weights
         ps = replace(ps, logw=logw)
-        w = ps.weights()
-        if 1.0 / np.sum(w * w) < neff_ratio * ps.n:
-            ps = resampled(ps, stratified_indices(w, rng.random(ps.n)))
+        if neff(ps) < neff_ratio * ps.n:
+            ps = resampled(ps, stratified_indices(ps.weights(), rng.random(ps.n)))
         return "applied", ps
 
     def state_dict(self) -> dict:
