@@ -86,6 +86,9 @@ class RobotResult(Message):
     first_fused: dict[Name, Uint] = Field(default_factory=dict)
     #: the robot's peer-trust changes in order (``swarm.core.fusion.trust.trust_change``: peer, step, from, to, ...)
     trust_events: list[dict[EventKey, EventVal]] = Field(default_factory=list, max_length=100_000)
+    #: ``--sightings``: what became of the robot's measurements of its peers (``swarm.core.sightings.OUTCOMES``
+    #: -> count, as the in-process run's ``sighting_counts``); empty with sightings off
+    sighting_counts: dict[EventKey, Uint] = Field(default_factory=dict, max_length=16)
     #: unknown starts: the robot's ``swarm.core.align_swarm.SwarmAlignment.report()`` as JSON text (its
     #: accepted transforms, events, rounds, cycle failures); None with known starts. Read by
     #: ``swarm.node.collect.alignment_reports``, which drops a document it cannot read.

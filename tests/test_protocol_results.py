@@ -68,6 +68,17 @@ def test_trust_events_with_bad_keys_are_rejected():
             decode(encode_with(data, trust_events=[bad]), RobotResult)
 
 
+def test_sighting_counts_round_trip_and_bad_ones_are_rejected():
+    rec = _recorder(np.random.default_rng(7))
+    counts = {"held": 9, "applied": 6, "excluded": 0, "untracked": 1, "gated": 1, "expired": 0}
+    msg = result_message(rec.record(), rec.methods, rec.step, True, sightings=counts)
+    assert decode(encode(msg), RobotResult).sighting_counts == counts
+    assert _message(rec, True).sighting_counts == {}  # sightings off
+    for bad in ({"applied": -1}, {"Applied!": 1}, {"applied": 1.5}, {f"k{i}": 0 for i in range(17)}):
+        with pytest.raises(ProtocolError):
+            decode(encode_with(encode(msg), sighting_counts=bad), RobotResult)
+
+
 def encode_with(data: bytes, **fields) -> bytes:
     """``data`` (an encoded message) with ``fields`` replaced, bypassing the model's checks."""
     import msgpack

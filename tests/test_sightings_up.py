@@ -51,12 +51,15 @@ def test_up_lockstep_with_feedback_equals_the_in_process_replay(tmp_path, replay
     for method, per in ref.final_fused.items():
         for rid, f in per.items():
             np.testing.assert_allclose(got[f"fused_{method}_{rid}_xy"], f.positions, rtol=0, atol=1e-6)
-    assert json.loads((out / "metrics.json").read_text())["sightings"] == ("on" if sightings else "off")
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["sightings"] == ("on" if sightings else "off")
     extra = json.loads((out / "status.json").read_text())["r2"]["extra"]
     if sightings:
         assert extra["sightings_applied"] == ref.extra["sighting_counts"]["r2"]["applied"]
+        assert metrics["sighting_counts"] == ref.extra["sighting_counts"]  # every robot, every outcome
+        assert "sightings:" in proc.stdout  # the end-of-run summary says what became of them
     else:
-        assert extra["sightings"] == "off"
+        assert extra["sightings"] == "off" and "sighting_counts" not in metrics
 
 
 @pytest.mark.parametrize("extra, why", [(["--unknown-starts"], "--sightings needs known starts"),

@@ -16,10 +16,11 @@ def _cat(parts: list[np.ndarray], shape: tuple[int, ...], dtype) -> np.ndarray:
 
 
 def result_message(rec: RobotRecord, methods: tuple[str, ...], step: int, done: bool,
-                   alignment: dict | None = None) -> RobotResult:
+                   alignment: dict | None = None, sightings: dict[str, int] | None = None) -> RobotResult:
     """The RobotResult of ``rec`` (fused maps of every round of ``methods``; the final fused maps
     that share the robots of the first one, as the message holds one robot list); ``alignment``:
-    the robot's ``SwarmAlignment.report()`` (unknown starts), sent as JSON."""
+    the robot's ``SwarmAlignment.report()`` (unknown starts), sent as JSON; ``sightings``: its
+    sightings' outcome -> count (``swarm.core.sightings.Sightings.counts``), None with sightings off."""
     steps, fl = rec.steps, rec.final_local
     counts, ids, xy = [], [], []
     for m in methods:
@@ -52,6 +53,7 @@ def result_message(rec: RobotRecord, methods: tuple[str, ...], step: int, done: 
         final_fused_weights=_cat([f.weights for f in lasts], (len(robots),), np.float64),
         final_fused_iterations=_cat([f.iterations for f in lasts], (), np.int64),
         first_fused=dict(rec.first_fused), trust_events=[dict(e) for e in rec.trust_events],
+        sighting_counts=dict(sightings or {}),
         alignment=None if alignment is None else json.dumps(alignment, separators=(",", ":")))
 
 

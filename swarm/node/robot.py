@@ -192,7 +192,8 @@ class RobotNode:
                 msg, key = robot_status(self, time.monotonic()), keys.status(sw, me)
             else:
                 align = self.core.alignment.report() if self.core.alignment is not None else None
-                msg = result_message(rec.record(), self.cfg.methods, rec.step, self.is_done(), align)
+                sightings = self.core.sightings.counts if self.core.sightings is not None else None
+                msg = result_message(rec.record(), self.cfg.methods, rec.step, self.is_done(), align, sightings)
                 key = result_key(sw, me)
             payload = encode(msg)
             query.reply(key, payload)

@@ -101,6 +101,8 @@ def _evaluate(watch: Watcher, got, cut: bool, facts: RunFacts, wall: float, stat
         lost.append({**entry.as_json(), **({"local": lost_local(results[rid], truth)} if rid in results else {})})
     res.extra = {**res.extra, "partial": cut or bool(lost), "lost_robots": lost, "feedback": facts.feedback,
                  "peer_trust": facts.trust, "sightings": facts.sightings}
+    if facts.sightings == "on":  # as swarm.run.result.sighting_extra: per robot, what became of its sightings
+        res.extra["sighting_counts"] = {r: dict(v.sighting_counts) for r, v in present.items() if v.sighting_counts}
     metrics, written = write(res, statuses, wall, facts.out, facts.plots,
                              None if cut else facts.optimum())
     print_summary(metrics, facts.out, written)
