@@ -16,7 +16,10 @@
     every robot keeps up with it, and status lag alone misses that), measured after every robot
     has caught up with the world once (``start_catch_up_s``: robots load their compiled kernels
     at the first frame and start a few seconds behind); also the CPU the world and the busiest
-    robot used; ``--nice N``: the robots run at N nice levels below the world;
+    robot used; a status round (every second, 1 s to answer) counts for the robots that answered it
+    (``samples``: rounds the world answered, ``robot_samples_min``: the fewest answers of any robot,
+    ``complete_rounds``: rounds every robot answered); ``--nice N``: the robots run at N nice
+    levels below the world;
     ``--sites 2``: the robots on two sites, each behind its ``cslam router`` (world: site 0).
 Times are medians, wall and CPU of this process (CPU: what the work costs, wall: what it
 takes on a shared machine); every table says the load average while it was measured.
@@ -181,7 +184,7 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0,
     sw = cls(work / f"logs{n}", str(path), ids, pace="realtime", linger=2, world_args=["--wait-robots", "600"],
              robot_args=["--nice", str(nice), "--map-wire", wire])
     sw.sites = sites
-    lag, behind, world_lag, loads = [], [], [], []
+    lag, behind, world_lag, loads, rounds = [], {r: [] for r in ids}, [], [], 0
     try:
         sw.start()
         with HZ.Client(sw.world_ep, sw.swarm, open_deadline=600) as c:
@@ -192,11 +195,13 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0,
             while time.monotonic() < t0 + window_s:
                 sw.check_alive()
                 world, robots = c.statuses(timeout=1.0)
-                if world is not None and set(robots) >= set(ids):
+                if world is not None:  # a round counts for the robots that answered it
                     wall = float(world.extra.get("wall_s") or 0.0)
                     world_lag.append(wall - world.step * DT)
                     lag += [st.lag_s or 0.0 for st in robots.values()]
-                    behind.append(max(wall - st.step * DT for st in robots.values()))
+                    for r, st in robots.items():
+                        behind.setdefault(r, []).append(wall - st.step * DT)
+                    rounds += set(robots) >= set(ids)
                 loads.append(os.getloadavg()[0])
                 time.sleep(1.0)
             span = time.monotonic() - t0
@@ -204,10 +209,12 @@ def realtime_run(n: int, window_s: float, sites: int, work: Path, nice: int = 0,
     finally:
         sw.close()
     worst = max(lag, default=float("inf"))
-    return {"robots": n, "sites": sites, "map_wire": wire, "samples": len(behind), "lag_max_s": round(worst, 3),
+    per_robot = [max(b, default=float("inf")) for b in behind.values()]  # inf: a robot that never answered
+    return {"robots": n, "sites": sites, "map_wire": wire, "samples": len(world_lag), "complete_rounds": rounds,
+            "robot_samples_min": min(len(b) for b in behind.values()), "lag_max_s": round(worst, 3),
             "lag_p95_s": round(float(np.percentile(lag, 95)), 3) if lag else None,
             "start_catch_up_s": caught_up,
-            "behind_schedule_max_s": round(max(behind, default=float("inf")), 3),
+            "behind_schedule_max_s": round(max(per_robot), 3),
             "world_behind_max_s": round(max(world_lag, default=float("inf")), 3),
             "swarm_cpu_cores": round(sum(cores.values()), 2), "world_cpu_cores": round(cores["world"], 2),
             "busiest_robot_cpu_cores": round(max(v for k, v in cores.items() if k in ids), 2),
