@@ -107,10 +107,11 @@ class Swarm:
     world_args: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        from protocol.transport import free_tcp_port, loopback_endpoint
+        from protocol.transport import DistinctPorts, loopback_endpoint
 
-        self.world_ep = loopback_endpoint(free_tcp_port())
-        self.robot_ep = {r: loopback_endpoint(free_tcp_port()) for r in self.robots}
+        self.ports = DistinctPorts()  # also the routers' of bench/scale.py's SiteSwarm
+        self.world_ep = loopback_endpoint(self.ports.take())
+        self.robot_ep = {r: loopback_endpoint(self.ports.take()) for r in self.robots}
         self.nodes: dict[str, Node] = {}
         self.dead: list[Node] = []  # killed/replaced nodes (kept for their exit codes and logs)
 

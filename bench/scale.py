@@ -124,9 +124,9 @@ class SiteSwarm(HZ.Swarm):
     sites: int = 1
 
     def start(self) -> SiteSwarm:
-        from protocol.transport import free_tcp_port, loopback_endpoint
+        from protocol.transport import loopback_endpoint
 
-        self.router_ep = [loopback_endpoint(free_tcp_port()) for _ in range(self.sites)]
+        self.router_ep = [loopback_endpoint(self.ports.take()) for _ in range(self.sites)]
         for i, ep in enumerate(self.router_ep):
             others = [x for e in self.router_ep if e != ep for x in ("-e", e)]
             self.nodes[f"router{i}"] = H.spawn(f"router{i}", ["router", "--id", f"S{i}", "--swarm", self.swarm,

@@ -62,3 +62,25 @@ def _bindable(host: str, port: int) -> bool:
         except OSError:
             return False
     return True
+
+
+class DistinctPorts:
+    """``free_tcp_port`` for the listeners of one launch, never the same port twice.
+
+    Each draw is free when it is made and released at once, so two draws may give the same port:
+    with the 34 listeners of a 32-robot ``cslam up`` over the 22,768 ports below the ephemeral
+    range, 1 - exp(-34 * 33 / (2 * 22,768)) = 2.4% of launches (a robot failed with "Address
+    already in use" in 1 of ~15 such runs of ``bench/scale.py``).
+    """
+
+    def __init__(self, host: str = "127.0.0.1", rng: random.Random | None = None) -> None:
+        self.host, self.rng, self.taken = host, rng, set()
+
+    def take(self) -> int:
+        """A port free on ``host`` now that no earlier ``take`` returned (OSError after TRIES draws)."""
+        for _ in range(TRIES):
+            port = free_tcp_port(self.host, self.rng)
+            if port not in self.taken:
+                self.taken.add(port)
+                return port
+        raise OSError(f"no free TCP port on {self.host} left that this launch has not taken")

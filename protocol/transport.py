@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 
 from protocol.codec import DEFAULT_LIMITS
-from protocol.ports import free_tcp_port  # noqa: F401  (re-exported: cslam and tests pick ports here)
+from protocol.ports import DistinctPorts, free_tcp_port  # noqa: F401  (re-exported: cslam and tests pick ports here)
 from protocol.unlinger import start_sweeper
 from protocol.zerrors import ErrorCause, TransportError, check_endpoint, plain_error  # noqa: F401  (re-exported)
 from protocol.zruntime import reserve_runtime_threads

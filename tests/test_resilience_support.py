@@ -18,7 +18,8 @@ from pathlib import Path
 
 from protocol import keys
 from protocol.messages import Status
-from protocol.transport import TransportError, ZenohOptions, free_tcp_port, loopback_endpoint, open_session
+from protocol.transport import (DistinctPorts, TransportError, ZenohOptions, free_tcp_port, loopback_endpoint,
+                                open_session)
 from sim import designs
 from swarm.node.collect import query
 
@@ -113,8 +114,9 @@ class Swarm:
         self.tmp, self.common = tmp, list(common) + ["--swarm", f"s{os.getpid()}{free_tcp_port()}",
                                                      "--no-multicast-scouting"]
         self.swarm = self.common[self.common.index("--swarm") + 1]
-        self.world_ep = loopback_endpoint(free_tcp_port())
-        self.eps = {r: loopback_endpoint(free_tcp_port()) for r in robots}
+        ports = DistinctPorts()
+        self.world_ep = loopback_endpoint(ports.take())
+        self.eps = {r: loopback_endpoint(ports.take()) for r in robots}
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.robot_args, self.world_args = list(robot_args), list(world_args)

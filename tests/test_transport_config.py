@@ -197,3 +197,25 @@ def test_free_ports_are_outside_the_ephemeral_range(tmp_path):
             def randrange(self, *_):
                 return taken
         assert ports.free_tcp_port(rng=_Always()) != taken  # busy every try: the kernel's choice
+
+
+def test_distinct_ports_never_give_a_port_twice():
+    """A launch's listeners each on its own port, even when the random draws repeat (protocol/ports.py)."""
+    import random
+
+    from protocol import ports
+
+    a = free_tcp_port()
+    b = next(p for p in iter(free_tcp_port, None) if p != a)  # two ports free now
+    draws = iter([a, a, a, b])
+
+    class _Draws(random.Random):
+        def randrange(self, *_):
+            return next(draws, a)
+
+    pool = ports.DistinctPorts(rng=_Draws())
+    assert [pool.take(), pool.take()] == [a, b]
+    with pytest.raises(OSError, match="not taken"):
+        pool.take()  # only a and b are ever drawn, both taken
+    many = ports.DistinctPorts()
+    assert len({many.take() for _ in range(200)}) == 200

@@ -36,7 +36,7 @@ import sys
 import time
 from pathlib import Path
 
-from protocol.transport import free_tcp_port, loopback_endpoint
+from protocol.transport import DistinctPorts, loopback_endpoint
 from swarm.cli import up_args
 from swarm.cli.common import check_sightings, dataset_plan, parse_fault, parse_methods, parse_pace, scenario, with_fault
 from swarm.cli.errors import UsageError
@@ -134,12 +134,13 @@ def _start(args, sc, methods, swarm: str, out: Path, state: Path):
     endpoint = loopback_endpoint if args.secure is None else tls_endpoint
     if args.secure is not None:
         common += ["--secure", str(Path(args.secure).resolve())]
-    eps = {"world": endpoint(free_tcp_port())}
-    watchers, world_extra = start_watchers(args, swarm, endpoint, free_tcp_port, out / "logs")
+    ports = DistinctPorts()  # every listener of the launch on its own port
+    eps = {"world": endpoint(ports.take())}
+    watchers, world_extra = start_watchers(args, swarm, endpoint, ports.take, out / "logs")
     linger = str(world_linger(args.timeout))
     children = [spawn("world", ["world", *common, "-l", eps["world"], "--linger", linger, *world_extra], out / "logs")]
     for rid in sc.robot_ids():
-        eps[rid] = endpoint(free_tcp_port())
+        eps[rid] = endpoint(ports.take())
         argv = ["robot", "--id", rid, *common, "-l", eps[rid], "-e", eps["world"],
                 "--fusion", ",".join(methods) or "none", "--state-dir", str(state),
                 "--checkpoint-every", str(args.checkpoint_every), "--peer-ttl", str(args.peer_ttl),
