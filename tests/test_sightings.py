@@ -137,3 +137,36 @@ def test_the_summary_line_adds_up_the_robots_sightings():
               "r2": {"held": 5, "applied": 2, "excluded": 0, "untracked": 0, "gated": 2, "expired": 0}}
     assert sighting_lines(counts) == ["sightings: 9 of 15 applied (1 untracked, 2 gated, 3 still waiting at the end)"]
     assert sighting_lines(None) == [] and sighting_lines({}) == []
+
+
+@pytest.mark.parametrize("kind, extra", [("offset", dict(dx=5.0, dy=-1.0)), ("drift", dict(vx=1e-3, vy=0.0)),
+                                         ("rotate", dict(angle=np.pi / 2, cx=10.0, cy=20.0)),
+                                         ("noise", dict(sigma=2.0))])
+def test_a_faulty_robot_publishes_its_track_corrupted_as_its_map(kind, extra):
+    """A faulty robot lies about where it was as about its landmarks (``swarm.core.faults``); the map's
+    own draws are those it gets without a track (noise: the track's are drawn last)."""
+    from swarm.core.faults import Fault, corrupt
+    from swarm.core.fusion.types import RobotMap, local_estimates
+
+    rng = np.random.default_rng(41)
+    n, ell, T = 8, 4, 6
+    m = RobotMap("r3", np.full(n, 1 / n), np.arange(ell), rng.normal(size=(ell, n, 2)) * 0.1 + 30.0,
+                 np.tile(np.diag([0.04, 0.01]), (ell, 1, 1)), np.zeros(ell, np.int64))
+    track = Track(np.arange(T) * 0.1, rng.uniform(0, 50, (T, 2)), np.tile(np.diag([0.09, 0.01]), (T, 1, 1)))
+    fault, truth = Fault("r3", kind, from_step=100, **extra), np.full((ell, 2), 30.0)
+    plain = corrupt(m, fault, truth, np.random.default_rng(5), step=600)
+    bad = corrupt(dataclasses.replace(m, track=track), fault, truth, np.random.default_rng(5), step=600)
+    np.testing.assert_array_equal(bad.positions, plain.positions)
+    moved = bad.track.xy - track.xy
+    if kind == "offset":
+        np.testing.assert_allclose(moved, [[5.0, -1.0]] * T)
+    elif kind == "drift":
+        np.testing.assert_allclose(moved, [[0.5, 0.0]] * T)  # v * (600 - 100), as the landmarks
+        np.testing.assert_allclose(local_estimates(bad) - local_estimates(m), [[0.5, 0.0]] * ell, atol=1e-9)
+    elif kind == "rotate":
+        before, after = track.xy - [10.0, 20.0], bad.track.xy - [10.0, 20.0]
+        np.testing.assert_allclose(after, np.stack([-before[:, 1], before[:, 0]], axis=1), atol=1e-9)
+        np.testing.assert_allclose(bad.track.cov[0], np.diag([0.01, 0.09]), atol=1e-12)  # axes swap
+    else:
+        assert 0.5 < np.std(moved) < 4.0 and np.all(moved != 0)
+    np.testing.assert_array_equal(bad.track.t, track.t)

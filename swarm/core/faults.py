@@ -1,4 +1,4 @@
-"""Corrupt a robot's *published* map (scenario ``faults``); its own filter is untouched."""
+"""Corrupt a robot's *published* map and track (scenario ``faults``); its own filter is untouched."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -6,7 +6,7 @@ from enum import Enum
 
 import numpy as np
 
-from swarm.core.fusion.types import RobotMap, local_estimates
+from swarm.core.fusion.types import RobotMap, Track, local_estimates
 
 
 class FaultKind(str, Enum):
@@ -71,15 +71,31 @@ def corrupt(m: RobotMap, fault: Fault, truth: np.ndarray, rng: np.random.Generat
     truth : (M, 2) true landmarks (noise only); rng : noise only.
     A ``condensed`` marginal (the ddf rule's input) has its mean corrupted the same way (after the
     particles, so they draw the same noise as without it); its information is sent unchanged.
+    A ``track`` (robot sightings) is moved as well, last (``_corrupted_track``): a faulty robot lies
+    about where it was as about where the landmarks are.
     """
     out = _corrupted(m, fault, truth, rng, step)
-    if m.condensed is None:
-        return out
-    c = m.condensed
-    cloud = RobotMap(m.robot, np.ones(1), c.ids, c.mean[:, None, :], np.zeros((len(c.ids), 2, 2)),
-                     np.zeros(len(c.ids), np.int64))  # the marginal's mean as a one-particle map
-    moved = _corrupted(cloud, fault, truth, rng, step)
-    return replace(out, condensed=replace(c, mean=moved.positions[:, 0, :].astype(float)))
+    if m.condensed is not None:
+        c = m.condensed
+        cloud = RobotMap(m.robot, np.ones(1), c.ids, c.mean[:, None, :], np.zeros((len(c.ids), 2, 2)),
+                         np.zeros(len(c.ids), np.int64))  # the marginal's mean as a one-particle map
+        moved = _corrupted(cloud, fault, truth, rng, step)
+        out = replace(out, condensed=replace(c, mean=moved.positions[:, 0, :].astype(float)))
+    if m.track is not None and len(m.track.t):
+        out = replace(out, track=_corrupted_track(m.track, fault, rng, step))
+    return out
+
+
+def _corrupted_track(tr: Track, fault: Fault, rng: np.random.Generator, step: int | None) -> Track:
+    """The track (T positions) a faulty robot publishes: moved as its landmarks are (offset, drift,
+    rotate, covariances rotated too); noise: each position + N(0, sigma^2 I) [m] (its true poses are
+    not the core's to know)."""
+    if fault.kind is FaultKind.NOISE:
+        return replace(tr, xy=tr.xy + rng.normal(0.0, fault.sigma, size=tr.xy.shape))
+    n = len(tr.t)
+    cloud = RobotMap("track", np.ones(1), np.arange(n), tr.xy[:, None, :], tr.cov, np.zeros(n, np.int64))
+    moved = _corrupted(cloud, fault, np.zeros((0, 2)), rng, step)
+    return replace(tr, xy=moved.positions[:, 0, :].astype(float), cov=moved.covariances.astype(float))
 
 
 def _corrupted(m: RobotMap, fault: Fault, truth: np.ndarray, rng: np.random.Generator,
