@@ -356,11 +356,13 @@ def test_table_and_json_show_each_peers_trust(capsys, monkeypatch):
 def test_cli_start_up_does_not_import_scipy_optimize():
     """Every ``cslam`` process builds the whole parser; scipy.optimize alone took ~0.45 s of a
     cold ``cslam status`` (0.78 -> 0.30 s with nothing to ask). Association imports it lazily;
-    the metrics' Spearman trend does without scipy.stats (~0.9 s of every ``cslam simulate``)."""
+    the metrics' Spearman trend does without scipy.stats (~0.9 s of every ``cslam simulate``); the
+    ddf rule imports scipy.linalg when it solves (~0.17 s of every world, status, record and view:
+    a robot loads it with numba's kernels anyway)."""
     code = ("import sys; from swarm.cli.main import build_parser; build_parser(); "
-            "import swarm.core.fusion, swarm.node.config; from swarm.core.metrics import first_seen_trend; "
-            "first_seen_trend([1, 2, 3, 4], [0.1, 0.3, 0.2, 0.5]); "
-            "assert not {'scipy.optimize', 'scipy.stats', 'numba'} & set(sys.modules), "
+            "import swarm.core.fusion, swarm.node.config, swarm.node.world, swarm.cli.status; "
+            "from swarm.core.metrics import first_seen_trend; first_seen_trend([1, 2, 3, 4], [0.1, 0.3, 0.2, 0.5]); "
+            "assert not {'scipy.optimize', 'scipy.stats', 'scipy.linalg', 'numba'} & set(sys.modules), "
             "sorted(m for m in sys.modules if m.startswith('scipy'))")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60, env=_env())
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 from typing import Mapping, Protocol, Sequence
 
 import numpy as np
-import scipy.linalg
 
 from swarm.core.frames import Frame
 from swarm.core.fusion.trust import TrustState, is_trusted
@@ -67,6 +66,8 @@ def combine(parts: Sequence[Condensed]) -> tuple[np.ndarray, np.ndarray, np.ndar
 def _solve(lam: np.ndarray, eta: np.ndarray) -> np.ndarray:
     """Lambda^-1 eta by Cholesky (Lambda is a sum of information matrices); least squares if
     Lambda is not positive definite (a marginal of rank short of 2L)."""
+    import scipy.linalg  # noqa: PLC0415  lazy: ~0.17 s that every world, status, record and view process paid
+
     try:
         return scipy.linalg.cho_solve(scipy.linalg.cho_factor(lam), eta)
     except np.linalg.LinAlgError:
