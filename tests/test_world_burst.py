@@ -63,3 +63,47 @@ def test_frames_leave_in_bursts_of_world_time(tmp_path, burst_s, size):
         assert np.median([len(m.steps) for _, m in msgs]) == size  # a burst is one message
         starts = [t for t, k in got if any(k == g[0] for g in groups)]
         assert 0.15 < float(np.median(np.diff(starts))) < 0.25  # one burst per 0.2 s of (real)time
+
+
+def test_lockstep_sends_batches_and_the_robot_acks_once_a_message(tmp_path):
+    """``cslam world --lockstep-batch 8``: r1's frames come as SensorFrames of 8 steps, every step
+    once and in order, and r1 sends one StepDone per message, for its last step (no feedback)."""
+    from protocol.messages import StepDone
+
+    sc = H.scenario_file(tmp_path / "one.json", "swarm-8", robots=1, steps=240)
+    sw = HZ.Swarm(tmp_path / "logs", str(sc), ["r1"], seed=3, pace="lockstep", linger=1,
+                  world_args=["--lockstep-batch", "8"])
+    frames: list[bytes] = []
+    acks: list[bytes] = []
+    lock = threading.Lock()
+
+    def keep(into: list[bytes]):
+        def on(sample) -> None:  # only keeps the bytes
+            with lock:
+                into.append(bytes(sample.payload.to_bytes()))
+        return on
+    try:
+        sw.start()
+        with open_session(ZenohOptions(connect=(sw.world_ep,), multicast_scouting=False)) as s, \
+                s.declare_subscriber(keys.frames(sw.swarm, "r1"), keep(frames)), \
+                s.declare_subscriber(keys.step_done(sw.swarm, "r1"), keep(acks)):
+            H.poll(lambda: sw.nodes["world"].proc.poll() is not None, 120, "the world's end", 0.2)
+    finally:
+        sw.close()
+    with lock:
+        batches = [decode(b, SensorFrames) for b in frames]
+        done = [decode(b, StepDone).step for b in acks]
+    steps = [int(k) for m in batches for k in m.steps]
+    assert steps == list(range(steps[0], 241)) and steps[0] <= 9  # subscribed within the first batch
+    assert all(len(m.steps) == 8 for m in batches)  # 240 = 30 x 8
+    ends = [int(m.steps[-1]) for m in batches]
+    assert done[-len(ends):] == ends and len(done) <= len(ends) + 1  # one ack per message, its last step
+
+
+def test_lockstep_batch_below_one_is_a_usage_error(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "swarm.cli.main", "world", "--lockstep-batch", "0"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--lockstep-batch must be >= 1" in proc.stderr

@@ -35,6 +35,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "wake a few times a second instead of every step, and get each burst as one message; a frame "
                         "leaves at most this late); "
                         "0: every step on its own")
+    p.add_argument("--lockstep-batch", type=int, default=WorldConfig.lockstep_batch, metavar="STEPS",
+                   help="lockstep: send this many steps at once (one message per robot) and make the next while "
+                        "the robots filter them; the world waits for a batch's StepDones before sending the one "
+                        "after (1: one step at a time, still one ahead)")
     add_zenoh_args(p)
     p.set_defaults(run=run)
     return p
@@ -49,8 +53,11 @@ def run(args) -> int:
     sc = source.scenario if source is not None else scenario(args)
     if min(args.wait_robots, args.step_timeout, args.linger, args.resume_wait, args.burst) < 0:
         raise UsageError("--wait-robots, --step-timeout, --linger, --resume-wait and --burst must be >= 0")
+    if args.lockstep_batch < 1:
+        raise UsageError(f"--lockstep-batch must be >= 1, got {args.lockstep_batch}")
     cfg = WorldConfig(sc, args.seed, args.swarm, parse_pace(args.pace), args.wait_robots,
-                      args.step_timeout, args.linger, args.resume, args.resume_wait, source, args.burst)
+                      args.step_timeout, args.linger, args.resume, args.resume_wait, source, args.burst,
+                      args.lockstep_batch)
     quiet_zenoh()
     prepare_process()
     with open_session(options_from_args(args)) as session:

@@ -101,7 +101,12 @@ class WorldConfig:
     due (a frame at most burst_s late), each robot's as one ``SensorFrames`` message (0: every
     step on its own, one ``SensorFrame`` each; ``swarm.node.burst``): a robot then wakes ~10 times a
     second instead of 40, and a frame costs it less (bench/scale.py: swarm-8 at realtime 0.55 ->
-    0.44 cores, the world 0.12 -> 0.08).
+    0.44 cores, the world 0.12 -> 0.08). lockstep_batch : lockstep runs send this many steps at once
+    (one ``SensorFrames`` per robot) and make the next batch while the robots filter this one: the
+    world waits for the StepDones of the batch before, not of every step (a robot acks once per
+    message, and before a round its filter waits for). The robots' fusion rounds take their peers'
+    summaries by step, so the outputs are those of one step at a time (``cslam up``, paper-square:
+    9.5 -> 4.4 s, the same maps bit for bit).
     """
 
     scenario: Scenario
@@ -115,3 +120,4 @@ class WorldConfig:
     resume_wait_s: float = 10.0
     source: object | None = None
     burst_s: float = 0.1
+    lockstep_batch: int = 20

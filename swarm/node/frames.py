@@ -49,6 +49,7 @@ class FilterLoop:
         self.catchup: dict | None = None
         self.old_frames = 0  # well-formed frames of steps already applied or buffered (Status extra)
         self.gap_pending = False  # waiting for steps the archive has not sent (read by the stall watch)
+        self._acked = 0  # lockstep: the last step a StepDone said
         self.failed = False
         self.thread = threading.Thread(target=self._main, name=f"filter-{cfg.robot}", daemon=True)
 
@@ -118,7 +119,15 @@ class FilterLoop:
         ready = self.sequencer.pop_ready()
         for frame in ready:
             self.apply(frame)
+        if ready:
+            self._ack(ready[-1].step)  # one StepDone per message, not per frame
         return bool(ready)
+
+    def _ack(self, step: int) -> None:
+        """Lockstep: tell the world every frame up to ``step`` is applied (once per step at most)."""
+        if self.cfg.lockstep and step > self._acked:
+            self.link.put_step_done(step)
+            self._acked = step
 
     def fetch(self, lo: int, hi: int) -> None:
         """Ask the world's archive for steps lo..hi, at most FETCH_CHUNK steps per query.
@@ -175,7 +184,8 @@ class FilterLoop:
                                              f"{c['catchup_steps']} steps in {c['catchup_s']:.3f} s")
 
     def apply(self, frame) -> None:
-        """One core step (``RobotCore.on_frame``); send what it asks; checkpoint; StepDone in lockstep.
+        """One core step (``RobotCore.on_frame``); send what it asks; checkpoint (lockstep: ``take`` acks
+        the message's last frame, this the frame before a round the filter waits for).
 
         Dataset: the wire step is our frame number; the core gets the frame with its tick
         (``sim.dataset_world.filter_frame``).
@@ -185,8 +195,8 @@ class FilterLoop:
         if not cfg.core.schedule.periodic_rounds:
             frame = filter_frame(frame)
         rounds = self._send(self.core.on_frame(frame))
-        if cfg.lockstep:  # before waiting for a round: a dataset's robots reach a round at different ticks
-            self.link.put_step_done(k)
+        if rounds and self.core.rounds_change_filter:  # ack before waiting for a round: the world must
+            self._ack(k)  # go on to the steps at which the peers reach it (a dataset's, at other ticks)
         self._wait(rounds)
         if self.checkpoint is not None and cfg.checkpoint_every > 0 and k % cfg.checkpoint_every == 0:
             self.checkpoint()

@@ -3,7 +3,8 @@
 Frames go out on a reliable, blocking publisher per robot (never dropped, in order) and
 are kept in memory for the frame-archive queryable. Pace (``WorldConfig.pace``): ``factor``
 times realtime (in bursts of ``burst_s`` of world time, each robot's burst as one ``SensorFrames``;
-``swarm.node.burst``), or lockstep (step k+1 only after every live robot's StepDone(k)). Zenoh
+``swarm.node.burst``), or lockstep (batches of ``lockstep_batch`` steps, batch n+1 sent once every live
+robot has acked batch n - 1, and the end only once every frame is acked). Zenoh
 callbacks only enqueue typed events (``swarm.node.events``); the main loop steps, and two service
 threads answer queries (``swarm.node.world_queries``): one for status and truth, one for the
 archive and the truth log, so the world answers its status within a second whatever the archive does.
@@ -34,20 +35,19 @@ from protocol import keys
 from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.guard import Admission
-from protocol.messages import CommGraph, Status, StepDone
+from protocol.messages import CommGraph, StepDone
 from protocol.results import truth_log
 from sim.world import World, in_range
 from swarm.node.burst import Burst, FrameArchive, frame_payload
-from swarm.node.collect import query
 from swarm.node.config import WorldConfig
 from swarm.node.events import PeerToken, StepDoneIn, WorldEvent, WorldQuery, WorldQueryIn
 from swarm.node.log import RejectLog, log
 from swarm.node.world_queries import WorldQueries
+from swarm.node.world_resume import WorldResume
 
-RESUME_SETTLE_S = 2.0  # a resumed world waits this long for every robot's token after the first
 
 
-class WorldNode(WorldQueries):
+class WorldNode(WorldQueries, WorldResume):
     """The world on an open ``session``; ``run()`` returns the exit code."""
 
     def __init__(self, session: zenoh.Session, cfg: WorldConfig) -> None:
@@ -95,20 +95,6 @@ class WorldNode(WorldQueries):
         self._wait(lambda: not self.alive, self.cfg.linger_s)
         return 0
 
-    def _robots_here(self) -> bool:
-        """A new run waits (``wait_robots_s``) for every robot of the scenario. A resumed one goes on
-        with the robots alive: it waits for one, then ``RESUME_SETTLE_S`` for the others' tokens
-        (liveliness history), so a robot lost before the restart does not stop the run; a robot
-        that comes later catches up from the archive."""
-        every = set(self.ids)
-        if not self.cfg.resume:
-            return self._wait(lambda: self.alive >= every, self.cfg.wait_robots_s)
-        if not self._wait(lambda: bool(self.alive), self.cfg.wait_robots_s):
-            return False
-        if not self._wait(lambda: self.alive >= every, RESUME_SETTLE_S):
-            self._log(f"resume: going on with the robots alive {sorted(self.alive)} (of {self.ids})")
-        return True
-
     def _declare(self, declared: contextlib.ExitStack) -> None:
         """Publishers, subscribers, queryables, and the liveliness token last, each undeclared by ``declared``."""
         s, sw, ev, offer = self.session, self.cfg.swarm, self.events, self._offer
@@ -136,35 +122,6 @@ class WorldNode(WorldQueries):
                                                       priority=zenoh.Priority.DATA_HIGH))
         keep(s.liveliness().declare_token(keys.world_alive(sw)))
 
-    def _robot_steps(self) -> dict[str, int]:
-        """Each live robot's step, from its Status (asked until all live robots answered)."""
-        got: dict[str, int] = {}
-        deadline = time.monotonic() + self.cfg.resume_wait_s
-        while time.monotonic() < deadline and not self.stop.is_set():
-            for st in query(self.session, keys.status_all(self.cfg.swarm), Status, timeout=1.0):
-                if st.role == "robot" and st.id in self.acked:
-                    got[st.id] = st.step
-            self._wait(lambda: False, 0.05)
-            if set(got) >= self.alive:
-                break
-        if set(got) < self.alive:
-            self._log(f"resume: no status from {sorted(self.alive - set(got))}")
-        return got
-
-    def _fast_forward(self, robot_steps: dict[str, int]) -> None:
-        """Re-simulate (archive only) until every robot's archive holds the frame it is at; count acks.
-
-        A robot's step is its frame number (a scenario: the world step; a dataset: the
-        robot's own frame count), so this reaches the furthest robot in either case.
-        """
-        while self.world.step < self.cfg.scenario.steps and any(
-                len(self.archive[r]) < k for r, k in robot_steps.items() if r in self.archive):
-            self._advance(None)
-        for r, k in robot_steps.items():
-            self.acked[r] = max(self.acked[r], k)
-        self.resumed_from = self.world.step
-        self._log(f"resumed: re-simulated {self.world.step} steps (robots at {robot_steps})")
-
     def _advance(self, out: Burst | None) -> int:
         """One world step: truth and frames into the archive; its CommGraph and frames into the burst
         ``out`` (None: archive only). Returns the step. A dataset source gives each robot a list of
@@ -182,9 +139,11 @@ class WorldNode(WorldQueries):
                     out.add_frame(r, frame)
         return k
 
-    def _behind(self) -> list[str]:
-        """Live robots that have not acked every frame sent to them (frame numbers = archive length)."""
-        return sorted(r for r in self.alive if self.acked[r] < len(self.archive[r]))
+    def _behind(self, floor: dict[str, int] | None = None) -> list[str]:
+        """Live robots that have not acked every frame sent to them (frame numbers = archive length),
+        or, given ``floor``, the first ``floor[robot]`` frames."""
+        return sorted(r for r in self.alive
+                      if self.acked[r] < (len(self.archive[r]) if floor is None else floor[r]))
 
     def _graph(self, k: int) -> CommGraph:
         """Pairs of robots within comm_range of each other at step k (true poses, as in-process)."""
@@ -197,19 +156,28 @@ class WorldNode(WorldQueries):
         self.t_start = time.monotonic()
         factor = self.cfg.pace.factor
         t0 = self.t_start - (k0 * p.dt / factor if factor else 0.0)
-        burst = max(1, round(self.cfg.burst_s / p.dt)) if factor else 1  # steps per burst (world time)
+        burst = max(1, round(self.cfg.burst_s / p.dt)) if factor else self.cfg.lockstep_batch  # steps per burst
         out = Burst(self.pubs, self.archive, batch=burst > 1)  # a burst's frames: one message per robot
         while not self.world.done() and not self.stop.is_set():
             k = self._advance(out)
             if factor is None:
-                out.send(self._put)
-                if not self._wait(lambda: not self._behind(), self.cfg.step_timeout_s):
-                    self._log(f"step {k}: no StepDone from {self._behind()} "
-                              f"after {self.cfg.step_timeout_s:g} s, going on")
+                if (k - k0) % burst == 0 or self.world.done():
+                    self._lockstep_send(out, k)
             elif (k - k0) % burst == 0 or self.world.done():  # step k is due at the end of step k - 1
                 self._wait(lambda: False, t0 + (k - 1) * p.dt / factor - time.monotonic())
                 out.send(self._put)  # the burst's first frames (burst - 1) steps late
         self._log(f"published {self.world.step} of {steps} steps in {time.monotonic() - t0:.2f} s")
+
+    def _lockstep_send(self, out: Burst, k: int) -> None:
+        """Lockstep: send the burst ending at step ``k``, then wait until every live robot has acked
+        the burst before it (the robots filter one burst while the world makes the next), and after
+        the last step for every frame."""
+        sent_before = {r: len(a) for r, a in self.archive.items()}
+        out.send(self._put)
+        floor = None if self.world.done() else sent_before
+        if not self._wait(lambda: not self._behind(floor), self.cfg.step_timeout_s):
+            self._log(f"step {k}: no StepDone from {self._behind(floor)} "
+                      f"after {self.cfg.step_timeout_s:g} s, going on")
 
     @staticmethod
     def _put(pub, payload: bytes) -> None:
