@@ -222,6 +222,7 @@ def test_recorder_started_first_keeps_every_frame_and_collects_on_sigterm(tmp_pa
     from protocol import keys
     from protocol.codec import decode
     from protocol.messages import Status
+    from protocol.framebatch import SensorFrames
     from swarm.node.collect import query
     from swarm.node.mcap_record import Kind
     from tests.test_resilience_support import Swarm, poll, status_of
@@ -248,7 +249,8 @@ def test_recorder_started_first_keeps_every_frame_and_collects_on_sigterm(tmp_pa
         _kill([rec])
     frames: dict[str, list[int]] = {}
     for e in read_entries(mcap, kinds={Kind.FRAMES}):
-        frames.setdefault(e.robot, []).append(decode(e.payload).step)
+        m = decode(e.payload)  # a lockstep world's batch or a SensorFrame
+        frames.setdefault(e.robot, []).extend(int(k) for k in (m.steps if isinstance(m, SensorFrames) else [m.step]))
     assert frames == {"r1": list(range(1, 121)), "r2": list(range(1, 121))}  # live, in order, none missed
     assert {e.robot for e in read_entries(mcap, kinds={Kind.RESULT})} == {"r1", "r2"}
     assert "collected results of ['r1', 'r2']" in err.read_text()

@@ -227,7 +227,8 @@ def _spray(sw: HZ.Swarm, c: HZ.Client, captured: dict[str, list[bytes]]) -> Rogu
 def _run(tmp: Path, rogue_on: bool) -> dict:
     sc_path = H.scenario_file(tmp / "three.json", "swarm-8", robots=len(ROBOTS), steps=STEPS)
     sw = HZ.Swarm(tmp / ("rogue" if rogue_on else "clean"), str(sc_path), ROBOTS, seed=SEED,
-                 pace="lockstep", linger=5)
+                 pace="lockstep", linger=5, world_args=["--lockstep-batch", "1"])  # a step at a time: the
+    # run outlasts the spray (in batches of 20 the 1,200 steps were over before it was)
     out: dict = {}
     captured: dict[str, list[bytes]] = {}
     q: queue.Queue = queue.Queue()

@@ -101,6 +101,18 @@ class PeerMaps:
                     out[robot] = Stamped(max(steps), self._maps[robot][max(steps)])
             return out
 
+    def wait_alive(self, robots: set[str], timeout: float, stop: threading.Event | None = None) -> set[str]:
+        """Block until every robot of ``robots`` (but me) is alive, at most ``timeout`` [s] or until
+        ``stop``; returns the ones still not alive (empty: all are)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                missing = set(robots) - self.alive - {self.me}
+                left = deadline - time.monotonic()
+                if not missing or left <= 0 or (stop is not None and stop.is_set()):
+                    return missing
+                self._cond.wait(min(left, 0.1))
+
     def wait_for(self, step: int, timeout: float, stop: threading.Event | None = None,
                  only: set[str] | None = None) -> bool:
         """Block until every live peer (in ``only``, if given) has a summary of ``step`` or later;

@@ -70,6 +70,7 @@ class FilterLoop:
         """Apply every frame of the run in order, then keep draining the queue until stopped."""
         idle_since = time.monotonic()
         if self.sequencer.next_step == 1:
+            self._await_roster()
             self._wait(self._send(self.core.begin()))  # rounds before our first frame (datasets)
         if self.catchup is not None:
             self.fetch(self.sequencer.next_step, self.cfg.steps)
@@ -90,6 +91,19 @@ class FilterLoop:
                 gap = self.sequencer.gap()
             self.gap_pending = gap is not None
         self._drain()
+
+    def _await_roster(self) -> None:
+        """Lockstep, a new run: before the first frame, wait (at most ``wait_peers_s``) until every robot
+        of the run is alive to us. The world starts once it sees them all, but our own links to them
+        may come later, and a round fused before would leave them out, where in-process every robot is
+        in it (a lockstep world in batches reaches the first round in milliseconds)."""
+        if not self.cfg.lockstep:
+            return
+        others = set(self.cfg.scenario.robot_ids()) - {self.cfg.robot}
+        missing = self.core.peers.wait_alive(others, self.cfg.wait_peers_s, self.stop)
+        if missing and not self.stop.is_set():
+            log(f"cslam robot {self.cfg.robot}", f"lockstep: {sorted(missing)} not alive to us after "
+                                                 f"{self.cfg.wait_peers_s:g} s, starting without them")
 
     def _drain(self) -> None:
         """After the last step, keep emptying the frame queue (bounded memory), still counting bad messages."""
