@@ -58,9 +58,11 @@ def test_up_records_and_the_recording_evaluates_to_the_same_metrics(tmp_path, wi
     from swarm.node.mcap_record import read_metadata
 
     mcap, rrd, out, again = tmp_path / "run.mcap", tmp_path / "run.rrd", tmp_path / "up", tmp_path / "again"
-    # 800 steps: the viewer polls statuses every 0.5 s and a rate needs two polls of one process; with the
-    # kernels loaded before the run, 200 lockstep steps could end within one poll, 400 within two (~1 s)
-    up = subprocess.run(CLI + ["up", "--steps", "800", "--seed", "2", "--record", str(mcap), "--view-save", str(rrd),
+    # 800 steps a step at a time (--lockstep-batch 1, 1.2 s): the viewer polls statuses every 0.5 s and a
+    # rate needs two polls of one process; with the kernels loaded before the run, 200 lockstep steps could
+    # end within one poll, 400 within two (~1 s), and the default batches of 20 take 800 in 0.3 s
+    up = subprocess.run(CLI + ["up", "--steps", "800", "--lockstep-batch", "1", "--seed", "2", "--record", str(mcap),
+                               "--view-save", str(rrd),
                                "--map-wire", wire, "--out", str(out), "--no-plots", "--no-progress",
                                "--timeout", "120", *RUNS[wire]], capture_output=True, text=True, timeout=180)
     assert up.returncode == 0, up.stderr[-3000:]

@@ -92,6 +92,8 @@ def _setup(args):
         raise UsageError("--respawn, --checkpoint-every and --peer-ttl must be >= 0")
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError("--timeout must be > 0 seconds")
+    if args.lockstep_batch is not None and args.lockstep_batch < 1:
+        raise UsageError(f"--lockstep-batch must be >= 1, got {args.lockstep_batch}")
     if not 0 <= args.robot_nice <= 19:
         raise UsageError(f"--robot-nice must be 0..19 (lower priority only), got {args.robot_nice}")
     if args.dataset is not None and args.steps is not None:
@@ -138,6 +140,7 @@ def _start(args, sc, methods, swarm: str, out: Path, state: Path):
     eps = {"world": endpoint(ports.take())}
     watchers, world_extra = start_watchers(args, swarm, endpoint, ports.take, out / "logs")
     linger = str(world_linger(args.timeout))
+    world_extra += ["--lockstep-batch", str(args.lockstep_batch)] if args.lockstep_batch is not None else []
     children = [spawn("world", ["world", *common, "-l", eps["world"], "--linger", linger, *world_extra], out / "logs")]
     for rid in sc.robot_ids():
         eps[rid] = endpoint(ports.take())

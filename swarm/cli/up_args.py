@@ -55,6 +55,8 @@ def add_parser(sub, run: Callable) -> argparse.ArgumentParser:
     p.add_argument("--chaos", action="append", default=[], metavar="SPEC",
                    help="inject a fault at a world step: kill:ROBOT@STEP, freeze:ROBOT@STEP+SECONDS, "
                         "restart:ROBOT@STEP, kill:world@STEP, restart:world@STEP; repeatable")
+    p.add_argument("--lockstep-batch", type=int, default=None, metavar="STEPS",
+                   help="lockstep: steps the world sends at once (default: cslam world's, 20; 1: one at a time)")
     p.add_argument("--robot-nice", type=int, default=0, metavar="N",
                    help="start every robot with cslam robot --nice N (lower priority than the world, the "
                         "swarm's clock): with more robots than cores, 10 keeps the world on schedule")
