@@ -46,7 +46,6 @@ from swarm.node.world_queries import WorldQueries
 from swarm.node.world_resume import WorldResume
 
 
-
 class WorldNode(WorldQueries, WorldResume):
     """The world on an open ``session``; ``run()`` returns the exit code."""
 
