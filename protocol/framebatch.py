@@ -5,8 +5,9 @@ A paced world (``cslam world --pace realtime|FACTOR``) sends the frames of a bur
 burst instead of one per step. The frames are stored by column (a struct of arrays, with
 per-frame row counts for the observations and the robot sightings), so a burst is checked
 once. ``frames()`` gives back the ``swarm.core.frames.Frame`` of every step, bit for bit
-what ``SensorFrame.to_frame`` gives for the same frame sent alone. Lockstep worlds and the
-frame archive still send one ``SensorFrame`` per step.
+what ``SensorFrame.to_frame`` gives for the same frame sent alone. A lockstep world sends its
+batches of steps (``cslam world --lockstep-batch``) the same way; the frame archive still answers
+one ``SensorFrame`` per step.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from pydantic import Field
 
 from protocol.base import Message, fail
 from protocol.errors import SCHEMA
-from protocol.fields import Name, array_field, as_rows, no_rows
+from protocol.fields import Name, array_field, as_rows, no_rows, require_unique
 from swarm.core.frames import Frame
 
 
@@ -81,9 +82,7 @@ class SensorFrames(Message):
             fail(SCHEMA, "robot ranges must be >= 0")
         at = 0
         for n in rc.tolist():
-            seen = self.robots_seen[at:at + n]
-            if len(set(seen)) != n:
-                fail(SCHEMA, "robots_seen must be unique within a frame")
+            require_unique(self.robots_seen[at:at + n], "robots_seen within a frame")
             at += n
         if self.robot in self.robots_seen:
             fail(SCHEMA, "a robot does not see itself")

@@ -77,9 +77,7 @@ def corrupt(m: RobotMap, fault: Fault, truth: np.ndarray, rng: np.random.Generat
     out = _corrupted(m, fault, truth, rng, step)
     if m.condensed is not None:
         c = m.condensed
-        cloud = RobotMap(m.robot, np.ones(1), c.ids, c.mean[:, None, :], np.zeros((len(c.ids), 2, 2)),
-                         np.zeros(len(c.ids), np.int64))  # the marginal's mean as a one-particle map
-        moved = _corrupted(cloud, fault, truth, rng, step)
+        moved = _corrupted(_points(c.ids, c.mean, np.zeros((len(c.ids), 2, 2))), fault, truth, rng, step)
         out = replace(out, condensed=replace(c, mean=moved.positions[:, 0, :].astype(float)))
     if m.track is not None and len(m.track.t):
         out = replace(out, track=_corrupted_track(m.track, fault, rng, step))
@@ -92,10 +90,14 @@ def _corrupted_track(tr: Track, fault: Fault, rng: np.random.Generator, step: in
     not the core's to know)."""
     if fault.kind is FaultKind.NOISE:
         return replace(tr, xy=tr.xy + rng.normal(0.0, fault.sigma, size=tr.xy.shape))
-    n = len(tr.t)
-    cloud = RobotMap("track", np.ones(1), np.arange(n), tr.xy[:, None, :], tr.cov, np.zeros(n, np.int64))
-    moved = _corrupted(cloud, fault, np.zeros((0, 2)), rng, step)
+    moved = _corrupted(_points(np.arange(len(tr.t)), tr.xy, tr.cov), fault, np.zeros((0, 2)), rng, step)
     return replace(tr, xy=moved.positions[:, 0, :].astype(float), cov=moved.covariances.astype(float))
+
+
+def _points(ids: np.ndarray, xy: np.ndarray, cov: np.ndarray) -> RobotMap:
+    """Points xy (P, 2) [m] with covariances cov (P, 2, 2) as a one-particle map (ids (P,), sorted), so
+    a marginal's mean or a track is corrupted by the map's own code."""
+    return RobotMap("points", np.ones(1), ids, xy[:, None, :], cov, np.zeros(len(ids), np.int64))
 
 
 def _corrupted(m: RobotMap, fault: Fault, truth: np.ndarray, rng: np.random.Generator,

@@ -104,27 +104,23 @@ class PeerMaps:
     def wait_alive(self, robots: set[str], timeout: float, stop: threading.Event | None = None) -> set[str]:
         """Block until every robot of ``robots`` (but me) is alive, at most ``timeout`` [s] or until
         ``stop``; returns the ones still not alive (empty: all are)."""
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                missing = set(robots) - self.alive - {self.me}
-                left = deadline - time.monotonic()
-                if not missing or left <= 0 or (stop is not None and stop.is_set()):
-                    return missing
-                self._cond.wait(min(left, 0.1))
+        return set(self._wait_until(lambda: set(robots) - self.alive - {self.me}, timeout, stop))
 
     def wait_for(self, step: int, timeout: float, stop: threading.Event | None = None,
                  only: set[str] | None = None) -> bool:
         """Block until every live peer (in ``only``, if given) has a summary of ``step`` or later;
         False on timeout."""
+        return not self._wait_until(lambda: [r for r in self.alive - {self.me} if (only is None or r in only)
+                                             and max(self._maps.get(r, {0: None}), default=0) < step],
+                                    timeout, stop)
+
+    def _wait_until(self, missing, timeout: float, stop: threading.Event | None):
+        """Wait on the condition until ``missing()`` (called under the lock) is empty, ``timeout`` [s]
+        passes or ``stop`` is set; returns its last value."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                missing = [r for r in self.alive - {self.me} if (only is None or r in only)
-                           and max(self._maps.get(r, {0: None}), default=0) < step]
-                if not missing:
-                    return True
                 left = deadline - time.monotonic()
-                if left <= 0 or (stop is not None and stop.is_set()):
-                    return False
+                if not (out := missing()) or left <= 0 or (stop is not None and stop.is_set()):
+                    return out
                 self._cond.wait(min(left, 0.1))

@@ -1,8 +1,9 @@
 """What the world node sends and keeps of its steps: the outgoing burst and each robot's frame archive.
 
-A paced world sends a burst's frames per robot as one ``SensorFrames`` (one put and one decode per
-robot and burst, not per step); a lockstep world sends one ``SensorFrame`` per step, as the archive
-answers (``swarm.node.world_queries``). The archive keeps a frame sent in a batch as a reference
+A world sends a burst's frames per robot as one ``SensorFrames`` (one put and one decode per robot
+and burst, not per step: a paced world's ``--burst`` seconds, a lockstep world's ``--lockstep-batch``
+steps); with bursts of one step it sends one ``SensorFrame`` per step, as the archive answers
+(``swarm.node.world_queries``). The archive keeps a frame sent in a batch as a reference
 into the batch's payload (one payload shared by its frames: ~200 bytes a frame against ~320 for
 its own ``SensorFrame``) and encodes its ``SensorFrame`` only when a query asks for it.
 """
@@ -17,7 +18,7 @@ from swarm.core.frames import Frame
 
 
 def frame_payload(frame: Frame) -> bytes:
-    """The encoded ``SensorFrame`` of ``frame`` (what the archive replies and a lockstep world sends)."""
+    """The encoded ``SensorFrame`` of ``frame`` (what the archive replies, and a world sends one step at a time)."""
     return encode(SensorFrame.from_frame(frame))
 
 

@@ -159,10 +159,11 @@ class WorldNode(WorldQueries, WorldResume):
         out = Burst(self.pubs, self.archive, batch=burst > 1)  # a burst's frames: one message per robot
         while not self.world.done() and not self.stop.is_set():
             k = self._advance(out)
+            if (k - k0) % burst and not self.world.done():
+                continue  # the burst goes on
             if factor is None:
-                if (k - k0) % burst == 0 or self.world.done():
-                    self._lockstep_send(out, k)
-            elif (k - k0) % burst == 0 or self.world.done():  # step k is due at the end of step k - 1
+                self._lockstep_send(out, k)
+            else:  # step k is due at the end of step k - 1
                 self._wait(lambda: False, t0 + (k - 1) * p.dt / factor - time.monotonic())
                 out.send(self._put)  # the burst's first frames (burst - 1) steps late
         self._log(f"published {self.world.step} of {steps} steps in {time.monotonic() - t0:.2f} s")
